@@ -36,6 +36,26 @@ def test_loss_matches_hand_computation():
     assert PAPER_WEIGHTS == {"quality": 1.0, "angle": 10.0, "width": 5.0}
 
 
+def test_positive_weight_is_a_weighted_mean_worked_by_hand():
+    # pixel 0 unlabelled (q target 0), pixel 1 labelled (q target 1); k = 3 → weights 1 and 4
+    pred = _maps([[0.5, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    tgt = _maps([[0.0, 1.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.5]])
+    target = dict(zip(("quality", "cos", "sin", "width"), tgt, strict=True))
+    lq = (1 * _smooth_l1(0.5) + 4 * _smooth_l1(1.0)) / 5      # (0.125 + 2) / 5
+    lc = (1 * _smooth_l1(1.0) + 4 * _smooth_l1(1.0)) / 5      # 0.5
+    lw = (1 * 0.0 + 4 * _smooth_l1(0.5)) / 5                  # 0.5 / 5
+    out = grasp_loss(pred, target, quality=1.0, angle=10.0, width=5.0, positive_weight=3.0)
+    assert out.as_floats() == pytest.approx(
+        {"total": lq + 10 * lc + 5 * lw, "quality": lq, "cos": lc, "sin": 0.0, "width": lw},
+        rel=1e-6)
+    assert out.quality.item() == pytest.approx(0.425)
+    # k = 0 is the paper's plain mean
+    plain = grasp_loss(pred, target, positive_weight=0.0)
+    assert plain.quality.item() == pytest.approx((0.125 + 0.5) / 2)
+    with pytest.raises(ValueError, match="positive_weight"):
+        grasp_loss(pred, target, positive_weight=-1.0)
+
+
 def test_loss_weights_and_mean_over_samples():
     torch.manual_seed(0)
     pred = GraspMaps(*(torch.randn(3, 1, 4, 4) for _ in range(4)))

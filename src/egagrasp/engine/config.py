@@ -60,7 +60,8 @@ class TrainConfig:
     ``batch_size`` (global: split over the processes of a distributed run), ``lr``,
     ``optimizer``, ``weight_decay``, ``scheduler`` (per-epoch: none | cosine to ``min_lr`` |
     step ×``step_gamma`` every ``step_size`` epochs), ``loss_quality``/``loss_angle``/
-    ``loss_width`` (α, β, γ), ``grad_clip`` (max gradient norm, 0 = off).
+    ``loss_width`` (α, β, γ), ``loss_positive_weight`` (k: labelled pixels weigh ``1 + k``
+    in every loss term; 0 = the paper's plain mean), ``grad_clip`` (max gradient norm, 0 = off).
 
     Runtime: ``seed``, ``deterministic``, ``device``, ``amp``, ``channels_last``, ``sync_bn``
     (SyncBatchNorm in distributed CUDA runs), ``num_workers``, ``cache_dir``, ``out`` (run
@@ -90,6 +91,7 @@ class TrainConfig:
     loss_quality: float = 1.0
     loss_angle: float = 10.0
     loss_width: float = 5.0
+    loss_positive_weight: float = 0.0
     grad_clip: float = 0.0
     augment: bool | None = None
     input_size: int = 224
@@ -126,7 +128,7 @@ class TrainConfig:
             raise ConfigError(f"fold must be in 0..{self.folds - 1} (folds={self.folds}); "
                               f"got {self.fold}")
         floats = ("val_fraction", "lr", "weight_decay", "step_gamma", "min_lr", "loss_quality",
-                  "loss_angle", "loss_width", "grad_clip")
+                  "loss_angle", "loss_width", "loss_positive_weight", "grad_clip")
         for name in floats:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
@@ -175,7 +177,7 @@ class TrainConfig:
     @property
     def loss_weights(self) -> dict[str, float]:
         return {"quality": self.loss_quality, "angle": self.loss_angle,
-                "width": self.loss_width}
+                "width": self.loss_width, "positive_weight": self.loss_positive_weight}
 
     # -- (de)serialisation -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

@@ -3,6 +3,12 @@
 ``loss = α·l_q + β·(l_cos + l_sin) + γ·l_w`` with each ``l`` the smooth-L1 (Huber, β=1) mean over
 all pixels of the batch, which for equal-sized items is the mean over samples of the per-sample
 mean; α=1, β=10, γ=5 as in the paper (REFERENCE.md §1).
+
+``positive_weight`` k > 0 (not in the paper; 0 = the paper's loss) weights every pixel by
+``1 + k·q_target`` in all four terms, each then the weighted mean ``Σ w·l / Σ w``.  Datasets
+whose labels cover a few per cent of the image (simulated, physically verified grasps) make
+the plain mean favour "no grasp anywhere"; the weight restores the positives' share of the
+gradient (docs/model-card.md).
 """
 
 from __future__ import annotations
@@ -36,7 +42,8 @@ class GraspLoss(NamedTuple):
 
 
 def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0,
-               angle: float = 10.0, width: float = 5.0) -> GraspLoss:
+               angle: float = 10.0, width: float = 5.0,
+               positive_weight: float = 0.0) -> GraspLoss:
     """Weighted smooth-L1 loss of predicted grasp maps against targets.
 
     Args:
@@ -44,10 +51,18 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
             ``sin``, ``width`` attributes), each B×1×H×W.
         target: mapping with the same four keys, each B×1×H×W (a dataset batch works as is).
         quality, angle, width: the weights α, β, γ.
+        positive_weight: extra weight k of labelled pixels (``1 + k·q_target``); 0 = off.
 
     The terms are computed in float32 even when the network ran under autocast.
     """
+    if not positive_weight >= 0:
+        raise ValueError(f"positive_weight must be >= 0, got {positive_weight!r}")
     terms = {}
+    weight = None
+    if positive_weight > 0:
+        q = target["quality"].to(device=pred.quality.device, dtype=torch.float32)
+        weight = 1.0 + float(positive_weight) * q
+        weight = weight / weight.sum()
     for head in HEADS:
         p = getattr(pred, head)
         t = target[head]
@@ -56,7 +71,11 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
                 f"prediction {head} has shape {tuple(p.shape)} but its target has "
                 f"{tuple(t.shape)}; model output and dataset input_size must agree"
             )
-        terms[head] = F.smooth_l1_loss(p.float(), t.to(device=p.device, dtype=torch.float32))
+        t = t.to(device=p.device, dtype=torch.float32)
+        if weight is None:
+            terms[head] = F.smooth_l1_loss(p.float(), t)
+        else:
+            terms[head] = (F.smooth_l1_loss(p.float(), t, reduction="none") * weight).sum()
     total = quality * terms["quality"] + angle * (terms["cos"] + terms["sin"]) \
         + width * terms["width"]
     return GraspLoss(total=total, **terms)
