@@ -22,7 +22,23 @@ def test_bench_inference_prints_a_row_per_model(tmp_path, capsys, monkeypatch):
     assert set(rows) == {"ggcnn2", "ggcnn"}
     for line in rows.values():
         cells = [c.strip() for c in line.strip("|").split("|")]
-        eager, optimized, ort = (float(c) for c in cells[2:5])
+        assert cells[2] == "64²"
+        eager, optimized, ort = (float(c) for c in cells[3:6])
         assert eager > 0 and optimized > 0 and ort > 0
-        assert float(cells[6]) < 1e-4  # ONNX Runtime computes the same maps
+        assert float(cells[7]) < 1e-4  # ONNX Runtime computes the same maps
     assert not (tmp_path / "docs").exists()
+
+
+def test_bench_inference_times_the_packaged_model_at_its_own_input_size(capsys):
+    from egagrasp import models
+
+    size = models.load("eganet-s-sim").preprocessing.input_size
+    rc = main(["bench", "inference", "--models", "eganet-s-sim", "--input-size", "64",
+               "--repeats", "1", "--no-doc"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    row = next(line for line in text.splitlines() if line.startswith("| eganet-s-sim"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == f"{size}²"  # not the --input-size of untrained models
+    assert float(cells[7]) < 1e-4
+    assert f"The packaged default `eganet-s-sim` (what `egagrasp demo` runs) at {size}²" in text

@@ -10,6 +10,9 @@ forward of
   :class:`~egagrasp.models.export.OnnxGraspModel` (CPU provider, as many intra-op threads as
   torch uses).
 
+A packaged model name (``eganet-s-sim``) runs its trained weights at its own input size (the
+``input`` column); registry names run untrained at ``input_size``.
+
 The three are timed in turn within each repeat, so a load spike from another process hits all
 of them alike.  ``max_abs_diff_ort`` / ``max_abs_diff_optimized``: the largest absolute
 difference of the four maps from eager's on the same input.
@@ -34,8 +37,9 @@ from egagrasp.models.optimize import optimize_for_inference
 
 __all__ = ["DEFAULT_MODELS", "PAPER_MS", "bench_inference"]
 
-#: EGA-Net and the baselines the paper compares with
-DEFAULT_MODELS = ("eganet", "unet", "ggcnn", "ggcnn2", "grconvnet", "se-resunet")
+#: EGA-Net and the baselines the paper compares with, and the packaged default model
+DEFAULT_MODELS = ("eganet", "unet", "ggcnn", "ggcnn2", "grconvnet", "se-resunet",
+                  "eganet-s-sim")
 #: the paper's EGA-Net inference time per image (ms), on a GTX 1650 Ti
 PAPER_MS = 24.0
 
@@ -64,28 +68,34 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
     """
     from egagrasp.models.export import OnnxGraspModel, export_onnx
     from egagrasp.models.flops import count_parameters
+    from egagrasp.models.hub import PACKAGED
 
     names = list(names) if names is not None else list(DEFAULT_MODELS)
-    unknown = [n for n in names if n not in models.available()]
+    unknown = [n for n in names if n not in models.available() and n not in PACKAGED]
     if unknown:
         raise ValueError(f"unknown model(s) {unknown}; available: "
-                         f"{', '.join(models.available())}")
+                         f"{', '.join([*models.available(), *PACKAGED])}")
     if repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     threads = torch.get_num_threads()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     rows: list[dict[str, Any]] = []
-    x = torch.randn(1, 4, input_size, input_size, generator=torch.Generator().manual_seed(0))
-    x_np = x.numpy().copy()
     with tempfile.TemporaryDirectory(prefix="egagrasp-bench-") as tmp:
         for name in names:
             if progress:
                 progress(name)
             torch.manual_seed(0)
-            net = models.build(name).eval()
+            if name in PACKAGED:
+                net = models.load(name).eval()
+                size = int(net.preprocessing.input_size)
+            else:
+                net = models.build(name).eval()
+                size = int(input_size)
+            x = torch.randn(1, 4, size, size, generator=torch.Generator().manual_seed(0))
+            x_np = x.numpy().copy()
             opt = optimize_for_inference(net, example_input=x)  # a copy; net untouched
             ort = OnnxGraspModel(export_onnx(net, Path(tmp) / f"{name}.onnx",
-                                             input_size=input_size), threads=threads)
+                                             input_size=size), threads=threads)
             with torch.inference_mode():
                 ref = [m.numpy() for m in net(x)]
                 got_opt = [m.numpy() for m in opt(x)]
@@ -97,10 +107,11 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
                     opt(x)
                     ort(x_np)
                 for _ in range(repeats):
-                    times["eager"].append(_ms(lambda net=net: net(x)))
-                    times["optimized"].append(_ms(lambda opt=opt: opt(x)))
-                    times["onnxruntime"].append(_ms(lambda ort=ort: ort(x_np)))
-            row: dict[str, Any] = {"name": name, "params": count_parameters(net)}
+                    times["eager"].append(_ms(lambda net=net, x=x: net(x)))
+                    times["optimized"].append(_ms(lambda opt=opt, x=x: opt(x)))
+                    times["onnxruntime"].append(_ms(lambda ort=ort, x_np=x_np: ort(x_np)))
+            row: dict[str, Any] = {"name": name, "params": count_parameters(net),
+                                   "input_size": size, "trained": name in PACKAGED}
             for k, v in times.items():
                 row[f"{k}_ms"] = statistics.median(v)
                 row[f"{k}_min_ms"] = min(v)
@@ -123,7 +134,9 @@ def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
         f"(CPUExecutionProvider, {threads} intra-op threads); 1-min load average at start "
         f"{load:.2f}.",
         "",
-        f"Batch 1, {size}×{size}, float32, untrained weights (timings do not depend on them); "
+        f"Batch 1, {size}×{size} unless the input column says otherwise, float32, untrained "
+        "weights (timings do not depend on them) except the packaged `eganet-s-sim` "
+        "(its trained weights at its own input size); "
         f"median ms per forward of {repeats} runs, the three backends timed in turn within "
         "each run. eager = eval mode under `torch.inference_mode`; optimized = "
         "`egagrasp.models.optimize_for_inference`; onnxruntime = `egagrasp.models.export."
@@ -134,14 +147,15 @@ def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
         f"This table is from a {cores}-core CPU (no GPU), so it is not a like-for-like "
         "comparison.",
         "",
-        "| model | params | eager ms | optimized ms | onnxruntime ms | best vs eager | "
+        "| model | params | input | eager ms | optimized ms | onnxruntime ms | best vs eager | "
         "max \\|Δ\\| onnxruntime | max \\|Δ\\| optimized |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         best = min(r["optimized_ms"], r["onnxruntime_ms"])
         lines.append(
-            f"| {r['name']} | {r['params']:,} | {r['eager_ms']:.1f} | {r['optimized_ms']:.1f} | "
+            f"| {r['name']} | {r['params']:,} | {r['input_size']}² | {r['eager_ms']:.1f} | "
+            f"{r['optimized_ms']:.1f} | "
             f"{r['onnxruntime_ms']:.1f} | {r['eager_ms'] / best:.2f}× | "
             f"{r['max_abs_diff_ort']:.1e} | {r['max_abs_diff_optimized']:.1e} |")
     ega = next((r for r in rows if r["name"] == "eganet"), None)
@@ -150,4 +164,10 @@ def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
                           key=lambda t: t[1])
         lines += ["", f"EGA-Net's fastest backend here: {backend}, {ms:.1f} ms per image = "
                       f"{ms / PAPER_MS:.1f}× the paper's {PAPER_MS:g} ms (GTX 1650 Ti)."]
+    for r in rows:
+        if r.get("trained"):
+            backend, ms = min(((k, r[f"{k}_ms"]) for k in ("eager", "optimized",
+                                                           "onnxruntime")), key=lambda t: t[1])
+            lines += ["", f"The packaged default `{r['name']}` (what `egagrasp demo` runs) at "
+                          f"{r['input_size']}²: {ms:.1f} ms per image with {backend}."]
     return "\n".join(lines) + "\n"

@@ -38,7 +38,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i = bsub.add_parser("inference", help="ms per forward: PyTorch eager vs optimized vs ONNX "
                         "Runtime, and how far ONNX Runtime's maps are from eager's")
     i.add_argument("--models", default=None, help="comma-separated names (default: eganet, "
-                   "unet, ggcnn, ggcnn2, grconvnet, se-resunet)")
+                   "unet, ggcnn, ggcnn2, grconvnet, se-resunet, and the packaged eganet-s-sim at its "
+                   "own input size)")
     i.add_argument("--input-size", type=int, default=224)
     i.add_argument("--repeats", type=int, default=20)
     _common(i)
