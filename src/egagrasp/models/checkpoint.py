@@ -101,7 +101,7 @@ def read(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def load(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> nn.Module:
-    """Rebuild a model from a checkpoint file or a packaged name (``"eganet-sim"``).
+    """Rebuild a model from a checkpoint file or a packaged name (``"eganet-s-sim"``).
 
     The result is in eval mode and has ``.preprocessing`` and ``.meta``.
     """

@@ -2,7 +2,7 @@
 
 ``open_model(spec)`` is what every command's ``--weights`` goes through:
 
-* a packaged name (``eganet-sim``; see :data:`PACKAGED`) → the checkpoint shipped in
+* a packaged name (``eganet-s-sim``; see :data:`PACKAGED`) → the checkpoint shipped in
   ``egagrasp/weights/``;
 * an egagrasp checkpoint file (``.pt``) → :func:`egagrasp.models.load`;
 * a plain published state dict + ``model=NAME`` → the reference architecture with its
@@ -22,9 +22,9 @@ from typing import Any
 from egagrasp.errors import CheckpointError
 
 #: packaged checkpoints: name → file in egagrasp/weights/
-PACKAGED: dict[str, str] = {"eganet-sim": "eganet_sim.pt"}
+PACKAGED: dict[str, str] = {"eganet-s-sim": "eganet_s_sim.pt"}
 #: the default of every command's --weights
-DEFAULT_WEIGHTS = "eganet-sim"
+DEFAULT_WEIGHTS = "eganet-s-sim"
 BACKENDS = ("torch", "onnxruntime")
 
 
