@@ -109,8 +109,11 @@ def run(args: argparse.Namespace) -> int:
     rgb, depth, pred = keep.first
     first = rows[0]
     outcome = "success" if first["success"] else first["reason"]
+    from egagrasp.models.hub import PACKAGED
+
+    label = str(args.weights) if str(args.weights) in PACKAGED else name
     viz.plot_prediction(rgb, depth, pred, path=figure,
-                        title=f"{name} ({args.backend}), simulated {args.layout} scene "
+                        title=f"{label} ({args.backend}), simulated {args.layout} scene "
                         f"{first['scene']}, seed {args.seed}: {outcome}")
     summary = summarize(rows)
     summary.update(weights=str(args.weights), backend=args.backend, model=name,
