@@ -121,6 +121,12 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
     return rows, _markdown(rows, input_size, repeats, threads, load)
 
 
+def _fastest(row: dict[str, Any]) -> tuple[str, float]:
+    """(backend, median ms) of a row's fastest backend."""
+    return min(((k, row[f"{k}_ms"]) for k in ("eager", "optimized", "onnxruntime")),
+               key=lambda t: t[1])
+
+
 def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
               load: float) -> str:
     from egagrasp.errors import require
@@ -160,14 +166,12 @@ def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
             f"{r['max_abs_diff_ort']:.1e} | {r['max_abs_diff_optimized']:.1e} |")
     ega = next((r for r in rows if r["name"] == "eganet"), None)
     if ega is not None:
-        backend, ms = min(((k, ega[f"{k}_ms"]) for k in ("eager", "optimized", "onnxruntime")),
-                          key=lambda t: t[1])
+        backend, ms = _fastest(ega)
         lines += ["", f"EGA-Net's fastest backend here: {backend}, {ms:.1f} ms per image = "
                       f"{ms / PAPER_MS:.1f}× the paper's {PAPER_MS:g} ms (GTX 1650 Ti)."]
     for r in rows:
         if r.get("trained"):
-            backend, ms = min(((k, r[f"{k}_ms"]) for k in ("eager", "optimized",
-                                                           "onnxruntime")), key=lambda t: t[1])
+            backend, ms = _fastest(r)
             lines += ["", f"The packaged default `{r['name']}` (what `egagrasp demo` runs) at "
                           f"{r['input_size']}²: {ms:.1f} ms per image with {backend}."]
     return "\n".join(lines) + "\n"

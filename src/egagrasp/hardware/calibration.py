@@ -398,16 +398,21 @@ class HandEyeCalibration:
         return path
 
 
+def _read_json(path: Path, missing: str, what: str) -> Any:
+    """Parsed JSON of ``path``; CalibrationError ``missing`` when absent, else naming ``what``."""
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CalibrationError(missing) from None
+    except (OSError, ValueError) as exc:
+        raise CalibrationError(f"cannot read {what}: {exc}") from exc
+
+
 def load_calibration(path: str | os.PathLike) -> HandEyeCalibration:
     """Read a calibration file (see the module doc)."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"calibration file {path} not found (write one with "
-                               "`egagrasp calibrate`)") from None
-    except (OSError, ValueError) as exc:
-        raise CalibrationError(f"cannot read calibration file {path}: {exc}") from exc
+    data = _read_json(path, f"calibration file {path} not found (write one with "
+                            "`egagrasp calibrate`)", f"calibration file {path}")
     return HandEyeCalibration.from_dict(data, str(path))
 
 
@@ -556,13 +561,8 @@ def read_samples(folder: str | os.PathLike, board: BoardSpec | None = None,
     """
     folder = Path(folder)
     index = folder / "samples.json"
-    try:
-        data = json.loads(index.read_text())
-    except FileNotFoundError:
-        raise CalibrationError(f"{index} not found: a sample folder holds samples.json (robot "
-                               "poses with images or board poses) and camera.json") from None
-    except (OSError, ValueError) as exc:
-        raise CalibrationError(f"cannot read {index}: {exc}") from exc
+    data = _read_json(index, f"{index} not found: a sample folder holds samples.json (robot "
+                             "poses with images or board poses) and camera.json", str(index))
     entries = data.get("samples") if isinstance(data, dict) else data
     if not isinstance(entries, list):
         raise CalibrationError(f"{index}: expected a list of samples")
