@@ -116,15 +116,20 @@ def _tiff_truncated(path: Path) -> str | None:
     return None
 
 
-def read_depth(path: str | os.PathLike) -> np.ndarray:
-    """Read a single-channel depth TIFF as H×W float32 metres, holes as NaN.
+def read_depth(path: str | os.PathLike, depth_scale: float | None = None) -> np.ndarray:
+    """Read a single-channel depth image as H×W float32 metres, holes as NaN.
 
-    Uses ``tifffile``; LZW-compressed files (Jacquard) need the optional ``imagecodecs``
-    package there, so when it is absent the file is decoded by OpenCV's libtiff instead.
+    Float TIFF (or ``.npy``) in metres; with ``depth_scale`` (metres per unit, from the
+    folder's ``camera.json``) also integer depth: a 16-bit PNG/TIFF or ``.npy`` (0 = no
+    reading).  TIFFs use ``tifffile``; LZW-compressed files (Jacquard) need the optional
+    ``imagecodecs`` package there, so when it is absent the file is decoded by OpenCV's
+    libtiff instead.
     """
     path = Path(path)
     if not path.is_file():
         raise FileError(f"cannot read depth {path}: no such file", path)
+    if path.suffix.lower() in (".png", ".npy"):
+        return _read_depth_units(path, depth_scale)
     cut = _tiff_truncated(path)
     if cut is not None:
         raise FileError(f"cannot read depth {path}: {cut}", path)
@@ -151,11 +156,43 @@ def read_depth(path: str | os.PathLike) -> np.ndarray:
     if arr.ndim != 2:
         raise FileError(f"depth {path} must be a single-channel image, got shape {arr.shape}",
                         path)
+    return _scaled_depth(arr, path, depth_scale)
+
+
+def _scaled_depth(arr: np.ndarray, path: Path, depth_scale: float | None) -> np.ndarray:
     if arr.dtype.kind in "ui":
-        raise FileError(
-            f"depth {path} is {arr.dtype}, expected float metres (integer depth is usually mm: "
-            "convert with depth / 1000)", path, "depth_implausible")
+        if depth_scale is None:
+            raise FileError(
+                f"depth {path} is {arr.dtype}, expected float metres (integer depth needs a "
+                "depth_scale, metres per unit, in the folder's camera.json)", path,
+                "depth_implausible")
+        arr = arr.astype(np.float64) * float(depth_scale)
+    elif arr.dtype.kind != "f":
+        raise FileError(f"depth {path} has unsupported type {arr.dtype}", path)
     return depth_holes_to_nan(arr)
+
+
+def _read_depth_units(path: Path, depth_scale: float | None) -> np.ndarray:
+    """A 16-bit PNG or a ``.npy`` depth image (see :func:`read_depth`)."""
+    if path.suffix.lower() == ".npy":
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise FileError(f"cannot read depth {path}: not a NumPy .npy array ({exc})",
+                            path) from exc
+    else:
+        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if arr is None:
+            raise FileError(f"cannot read depth {path}: {_why_unreadable(path)}", path)
+    arr = np.squeeze(np.asarray(arr))
+    if arr.ndim != 2 or arr.size == 0:
+        raise FileError(f"depth {path} must be a single-channel image, got shape {arr.shape}",
+                        path)
+    if path.suffix.lower() == ".png" and arr.dtype != np.uint16:
+        raise FileError(f"depth {path} is an {arr.dtype} PNG: depth PNGs must be 16-bit "
+                        "(units of camera.json's depth_scale, e.g. millimetres)", path,
+                        "depth_implausible")
+    return _scaled_depth(arr, path, depth_scale)
 
 
 def check_depth(depth: np.ndarray, path: str | os.PathLike,

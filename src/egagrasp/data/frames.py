@@ -1,0 +1,257 @@
+"""A folder of your own camera's frames: what ``egagrasp capture`` writes, ``egagrasp label``
+labels, ``egagrasp data from-runs`` fills, and ``predict``, ``run --camera replay:DIR`` and
+``train --dataset folder`` read.
+
+Layout (one folder, or sub-folders of such folders)::
+
+    camera.json                 intrinsics fx, fy, cx, cy, width, height (px) and depth_scale
+                                (metres per depth unit) of every frame of the folder
+    <prefix>_camera.json        optional: this frame's own intrinsics (overrides camera.json)
+    <prefix>_RGB.png            colour, 8-bit
+    <prefix>_depth.png          depth, 16-bit in depth_scale units (0.001: mm), 0 = no reading
+                                (also read: <prefix>_depth.tiff float metres, _depth.npy)
+    <prefix>_grasps.txt         positive labels, Jacquard lines x;y;θ;w;h (θ degrees clockwise
+                                on screen, w = opening, h = jaw, image pixels)
+    <prefix>_failed.txt         optional: grasps that were tried and failed (same format),
+                                negative evidence for training (``loss_negative``)
+    <prefix>_labels.json        optional sidecar: who labelled, when, from what (suggestion,
+                                drawn, robot), the suggestions rejected
+
+``<prefix>`` is ``frame_NNNNNN`` for captured frames; any name without ``_`` at its end works.
+A frame is known by its colour or depth file; labels are optional (an unlabelled frame is not
+a training item yet).  Every write is atomic (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from egagrasp.camera import CameraIntrinsics
+from egagrasp.data import io
+from egagrasp.errors import DatasetError
+from egagrasp.fileio import atomic_write_bytes
+from egagrasp.grasp import geometry
+
+__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "find_frames", "next_prefix", "read_camera_json",
+           "write_frame"]
+
+RGB_SUFFIX = "_RGB.png"
+#: depth files a frame may have, in the order they are looked for
+DEPTH_SUFFIXES = ("_depth.png", "_depth.tiff", "_depth.npy")
+DEFAULT_DEPTH_SCALE = 0.001
+_PREFIX = re.compile(r"^frame_(\d+)$")
+
+
+def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float | None]:
+    """(intrinsics, depth_scale or None) of a camera JSON; DatasetError naming the file."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(f"cannot read camera file {path}: no such file") from None
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"cannot read camera file {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise DatasetError(f"camera file {path} must hold a JSON object")
+    try:
+        intr = CameraIntrinsics.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"camera file {path}: {exc}") from exc
+    scale = data.get("depth_scale")
+    if scale is not None and not (isinstance(scale, (int, float)) and not isinstance(
+            scale, bool) and 0 < scale < 10):
+        raise DatasetError(f"camera file {path}: depth_scale must be a positive number "
+                           f"(metres per depth unit), got {scale!r}")
+    return intr, (None if scale is None else float(scale))
+
+
+@dataclass(frozen=True)
+class FrameFiles:
+    """The files of one frame (paths that may not exist yet: labels, sidecar)."""
+
+    folder: Path
+    prefix: str
+
+    def _p(self, suffix: str) -> Path:
+        return self.folder / f"{self.prefix}{suffix}"
+
+    @property
+    def rgb(self) -> Path | None:
+        p = self._p(RGB_SUFFIX)
+        return p if p.is_file() else None
+
+    @property
+    def depth(self) -> Path | None:
+        return next((p for p in map(self._p, DEPTH_SUFFIXES) if p.is_file()), None)
+
+    @property
+    def camera(self) -> Path | None:
+        """``<prefix>_camera.json``, else the folder's ``camera.json`` (None: neither)."""
+        return next((p for p in (self._p("_camera.json"), self.folder / "camera.json")
+                     if p.is_file()), None)
+
+    @property
+    def grasps(self) -> Path:
+        return self._p("_grasps.txt")
+
+    @property
+    def failed(self) -> Path:
+        return self._p("_failed.txt")
+
+    @property
+    def sidecar(self) -> Path:
+        return self._p("_labels.json")
+
+    @property
+    def name(self) -> str:
+        return self.prefix
+
+    def intrinsics(self) -> tuple[CameraIntrinsics | None, float | None]:
+        cam = self.camera
+        return (None, None) if cam is None else read_camera_json(cam)
+
+    def read(self) -> tuple[np.ndarray | None, np.ndarray | None, CameraIntrinsics | None]:
+        """(rgb H×W×3 uint8 or None, depth H×W float32 m with NaN holes or None,
+        intrinsics or None); FileError/DatasetError naming the file."""
+        intr, scale = self.intrinsics()
+        rgb = io.read_rgb(self.rgb) if self.rgb is not None else None
+        depth = None
+        if self.depth is not None:
+            s = scale if scale is not None else (DEFAULT_DEPTH_SCALE if self.depth.suffix
+                                                 == ".png" else None)
+            depth = io.read_depth(self.depth, depth_scale=s)
+        if rgb is None and depth is None:
+            raise DatasetError(f"frame {self.folder / self.prefix}: neither {RGB_SUFFIX} nor "
+                               f"a depth file ({', '.join(DEPTH_SUFFIXES)})")
+        if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape:
+            raise DatasetError(f"{self.rgb} is {rgb.shape[1]}×{rgb.shape[0]} but "
+                               f"{self.depth} is {depth.shape[1]}×{depth.shape[0]}")
+        return rgb, depth, intr
+
+    def shape(self) -> tuple[int, int]:
+        """(H, W) from the image headers."""
+        path = self.rgb or self.depth
+        if path is None:
+            raise DatasetError(f"frame {self.folder / self.prefix} has no image")
+        if path.suffix == ".npy":
+            try:
+                return tuple(np.load(path, mmap_mode="r", allow_pickle=False).shape[:2])
+            except (OSError, ValueError) as exc:
+                raise io.FileError(f"cannot read depth {path}: {exc}", path) from exc
+        return io.image_shape(path)
+
+    def read_grasps(self, which: str = "grasps") -> np.ndarray:
+        """Labels (N, 5) of ``grasps`` or ``failed`` (empty when the file is missing)."""
+        path = self.grasps if which == "grasps" else self.failed
+        if not path.is_file():
+            return np.zeros((0, 5))
+        grasps, _ = io.read_jacquard_grasps(path)
+        return grasps
+
+    def write_grasps(self, grasps: np.ndarray, which: str = "grasps") -> Path:
+        """Write labels atomically (an empty set writes an empty file: "looked at, none")."""
+        path = self.grasps if which == "grasps" else self.failed
+        g = geometry.as_grasps(grasps)
+        if not np.isfinite(g).all():
+            raise ValueError(f"{path}: grasps must be finite")
+        return atomic_write_bytes(path, geometry.format_jacquard(g).encode())
+
+    def read_sidecar(self) -> dict[str, Any]:
+        if not self.sidecar.is_file():
+            return {}
+        try:
+            data = json.loads(self.sidecar.read_text())
+        except (OSError, ValueError):
+            return {}
+        return data if isinstance(data, dict) else {}
+
+    def write_sidecar(self, data: dict[str, Any]) -> Path:
+        return atomic_write_bytes(self.sidecar, (json.dumps(data, indent=1, default=str)
+                                                 + "\n").encode())
+
+
+def find_frames(folder: str | os.PathLike, recursive: bool = True) -> list[FrameFiles]:
+    """The frames of a frame folder (and its sub-folders), sorted by folder and prefix."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"frame folder {folder} does not exist")
+    found: set[tuple[Path, str]] = set()
+    for suffix in (RGB_SUFFIX, *DEPTH_SUFFIXES):
+        for p in (folder.rglob if recursive else folder.glob)(f"*{suffix}"):
+            if p.is_file() and not p.name.startswith("."):
+                found.add((p.parent, p.name[: -len(suffix)]))
+    return [FrameFiles(d, prefix) for d, prefix in sorted(found)]
+
+
+def next_prefix(folder: str | os.PathLike) -> str:
+    """``frame_NNNNNN`` after the highest one in ``folder`` (``frame_000000`` when none)."""
+    folder = Path(folder)
+    n = -1
+    if folder.is_dir():
+        for f in find_frames(folder, recursive=False):
+            m = _PREFIX.match(f.prefix)
+            if m:
+                n = max(n, int(m.group(1)))
+    return f"frame_{n + 1:06d}"
+
+
+def _png(img: np.ndarray, path: Path) -> bytes:
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OSError(f"cannot encode {path}")
+    return buf.tobytes()
+
+
+def write_frame(folder: str | os.PathLike, rgb: np.ndarray | None, depth: np.ndarray | None,
+                intrinsics: CameraIntrinsics, prefix: str | None = None,
+                depth_scale: float = DEFAULT_DEPTH_SCALE) -> FrameFiles:
+    """Write one frame in the layout above, atomically; returns its files.
+
+    ``depth`` is float metres (NaN/0 = no reading), stored as uint16 ``depth / depth_scale``
+    (readings beyond 65535 units become holes, not a clipped false distance).  The folder's
+    ``camera.json`` is written with the first frame; a frame whose intrinsics differ gets its
+    own ``<prefix>_camera.json``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    if rgb is None and depth is None:
+        raise ValueError("write_frame needs rgb or depth")
+    shape = (rgb if rgb is not None else depth).shape[:2]
+    if (intrinsics.height, intrinsics.width) != tuple(shape):
+        raise ValueError(f"intrinsics are for {intrinsics.width}×{intrinsics.height}, the "
+                         f"frame is {shape[1]}×{shape[0]}")
+    prefix = prefix or next_prefix(folder)
+    ff = FrameFiles(folder, prefix)
+    cam = folder / "camera.json"
+    record = {**intrinsics.to_dict(), "depth_scale": depth_scale,
+              "depth_units": "<prefix>_depth.png is uint16; metres = value * depth_scale; "
+                             "0 = no reading"}
+    if not cam.is_file():
+        atomic_write_bytes(cam, (json.dumps(record, indent=2) + "\n").encode())
+    else:
+        have, have_scale = read_camera_json(cam)
+        if have != intrinsics or (have_scale or DEFAULT_DEPTH_SCALE) != depth_scale:
+            atomic_write_bytes(ff._p("_camera.json"),
+                               (json.dumps(record, indent=2) + "\n").encode())
+    if rgb is not None:
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be H×W×3 uint8, got {rgb.shape} {rgb.dtype}")
+        atomic_write_bytes(ff._p(RGB_SUFFIX), _png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                                                   ff._p(RGB_SUFFIX)))
+    if depth is not None:
+        d = np.asarray(depth, dtype=np.float64)
+        if d.shape != tuple(shape):
+            raise ValueError(f"depth is {d.shape}, the colour image {tuple(shape)}")
+        with np.errstate(invalid="ignore"):
+            units = np.where(np.isfinite(d) & (d > 0), np.round(d / depth_scale), 0)
+        units[units > 65535] = 0
+        atomic_write_bytes(ff._p("_depth.png"), _png(units.astype(np.uint16),
+                                                     ff._p("_depth.png")))
+    return ff
