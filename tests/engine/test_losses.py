@@ -84,3 +84,38 @@ def test_loss_shape_mismatch_says_what_differs():
     target = {k: torch.zeros(1, 1, 8, 8) for k in ("quality", "cos", "sin", "width")}
     with pytest.raises(ValueError, match="input_size"):
         grasp_loss(pred, target)
+
+
+def test_known_map_limits_every_term_to_known_pixels_worked_by_hand():
+    # two pixels, only pixel 1 known: every term is pixel 1's smooth-L1 alone
+    pred = _maps([[0.5, 0.3], [0.0, 0.2], [0.0, 0.0], [0.0, 0.1]])
+    tgt = _maps([[0.0, 1.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.5]])
+    target = dict(zip(("quality", "cos", "sin", "width"), tgt, strict=True))
+    target["known"] = torch.tensor([0.0, 1.0]).reshape(1, 1, 1, 2)
+    out = grasp_loss(pred, target)
+    assert out.as_floats() == pytest.approx(
+        {"quality": _smooth_l1(0.7), "cos": _smooth_l1(0.8), "sin": 0.0,
+         "width": _smooth_l1(0.4), "total": _smooth_l1(0.7) + 10 * _smooth_l1(0.8)
+         + 5 * _smooth_l1(0.4)}, rel=1e-6)
+
+
+def test_negative_map_weights_the_quality_term_at_failed_grasps_only():
+    # pixel 0: a failed grasp (neg 1, q target 0, predicted 0.6); pixel 1 unlabelled (0.2)
+    pred = _maps([[0.6, 0.2], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    tgt = _maps([[0.0, 0.0], [1.0, 1.0], [0.0, 0.0], [0.0, 0.0]])
+    target = dict(zip(("quality", "cos", "sin", "width"), tgt, strict=True))
+    target["neg"] = torch.tensor([1.0, 0.0]).reshape(1, 1, 1, 2)
+    out = grasp_loss(pred, target, negative=3.0)
+    # quality weights 1 + 3 = 4 and 1 → (4·sl1(0.6) + sl1(0.2)) / 5; other heads plain means
+    lq = (4 * _smooth_l1(0.6) + _smooth_l1(0.2)) / 5
+    assert out.quality.item() == pytest.approx(lq, rel=1e-6)
+    assert out.cos.item() == pytest.approx(0.5, rel=1e-6)
+    # negative = 0 ignores the map: the plain mean
+    assert grasp_loss(pred, target, negative=0.0).quality.item() == pytest.approx(
+        (_smooth_l1(0.6) + _smooth_l1(0.2)) / 2, rel=1e-6)
+    # a pixel that is also a positive label keeps its positive target and weight
+    tgt_pos = dict(target, quality=torch.tensor([1.0, 0.0]).reshape(1, 1, 1, 2))
+    assert grasp_loss(pred, tgt_pos, negative=3.0).quality.item() == pytest.approx(
+        (_smooth_l1(0.4) + _smooth_l1(0.2)) / 2, rel=1e-6)
+    with pytest.raises(ValueError, match="negative"):
+        grasp_loss(pred, target, negative=-1.0)

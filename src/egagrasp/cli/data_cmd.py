@@ -1,4 +1,4 @@
-"""``egagrasp data cornell-depth|info``: dataset tools (thin wrappers over egagrasp.data)."""
+"""``egagrasp data cornell-depth|from-runs|info``: dataset tools (thin wrappers over egagrasp.data)."""
 
 from __future__ import annotations
 
@@ -21,6 +21,15 @@ def add_parser(sub) -> None:
     d.add_argument("--progress", action="store_true", help="show a progress bar")
     d.set_defaults(func=_cornell_depth)
 
+    r = dsub.add_parser(
+        "from-runs", help="turn the logged attempts of egagrasp run folders into training "
+        "data (successes: labels; failures: negative evidence)")
+    r.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run folders (egagrasp run)")
+    r.add_argument("--out", required=True, help="frame folder to write (train --dataset "
+                   "folder --root OUT)")
+    r.add_argument("--json", action="store_true", help="print JSON")
+    r.set_defaults(func=_from_runs)
+
     i = dsub.add_parser("info", help="scan a dataset and print items, objects and skipped labels")
     i.add_argument("kind", choices=["cornell", "jacquard", "folder"])
     i.add_argument("root")
@@ -37,6 +46,23 @@ def _cornell_depth(args: argparse.Namespace) -> int:
                                      progress=args.progress)
     print(f"wrote {len(written)} depth images" + (f" to {args.out}" if args.out else ""))
     return 0
+
+
+def _from_runs(args: argparse.Namespace) -> int:
+    from egagrasp.data.runs import from_runs
+
+    res = from_runs(args.runs, args.out)
+    if args.json:
+        print(json.dumps(res, indent=1))
+    else:
+        skipped = ", ".join(f"{k} {v}" for k, v in sorted(res["skipped"].items()))
+        print(f"wrote {res['frames']} frame(s) to {res['out']}: {res['positives']} "
+              f"successful grasp(s) as labels, {res['negatives']} failed as negative evidence"
+              + (f"; skipped {skipped}" if skipped else ""))
+        if res["frames"]:
+            print(f"fine-tune with: egagrasp train --dataset folder --root {res['out']} "
+                  "--init WEIGHTS --out RUN")
+    return 0 if res["frames"] else 1
 
 
 def _info(args: argparse.Namespace) -> int:

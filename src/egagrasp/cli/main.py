@@ -24,6 +24,7 @@ COMMANDS = [
     "egagrasp.cli.compare_cmd",
     "egagrasp.cli.visualize_cmd",
     "egagrasp.cli.run_cmd",
+    "egagrasp.cli.capture_cmd",
     "egagrasp.cli.calibrate_cmd",
     "egagrasp.cli.serve_cmd",
     "egagrasp.cli.export_cmd",

@@ -55,9 +55,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=int, default=30, help="RealSense frame rate")
     p.add_argument("--gripper", default=None, choices=["robotiq", "tool-io", "none"],
                    help="UR gripper (default robotiq, or the cell file's)")
-    p.add_argument("--sim-layout", default="clutter",
-                   choices=["isolated", "nonclutter", "clutter"])
-    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+    add_sim_cell_arguments(p)
     p.add_argument("--yes", action="store_true",
                    help="do not ask for confirmation before moving a real robot")
     p.add_argument("--json", action="store_true",
@@ -66,6 +64,27 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 # ---------------------------------------------------------------------------- helpers
+
+
+def add_sim_cell_arguments(p: argparse.ArgumentParser) -> None:
+    """The simulated cell's options (``--camera sim``), shared by ``run`` and ``capture``."""
+    p.add_argument("--sim-layout", default="clutter",
+                   choices=["isolated", "nonclutter", "clutter"])
+    p.add_argument("--sim-kinds", default=None,
+                   help="object kinds of the simulated scenes: urdf,box,cyl (default), "
+                        "everyday (bottles, mugs, fruit, tools…), or a comma list")
+    p.add_argument("--sim-split", default="test", choices=["train", "test"],
+                   help="object split of the simulated scenes (default test: objects no "
+                        "packaged model was trained on)")
+    p.add_argument("--seed", type=int, default=0, help="simulation seed")
+
+
+def open_sim_cell(args: Any) -> Any:
+    from egagrasp.cli.sim_cmd import _kinds
+    from egagrasp.hardware.simulated import SimCell
+
+    kinds = _kinds(args.sim_kinds) if args.sim_kinds else None
+    return SimCell(layout=args.sim_layout, seed=args.seed, split=args.sim_split, kinds=kinds)
 
 
 def load_predictor(weights: str, model: str | None = None, device: str = "cpu",
@@ -202,9 +221,7 @@ def run(args: Any) -> int:
     camera = robot = None
     try:
         if cam_kind == "sim":
-            from egagrasp.hardware.simulated import SimCell
-
-            sim_cell = SimCell(layout=args.sim_layout, seed=args.seed)
+            sim_cell = open_sim_cell(args)
             if calibration is None:  # the simulator knows its camera pose exactly
                 from egagrasp.hardware.calibration import HandEyeCalibration
 

@@ -55,6 +55,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--batch-size", type=int, help="global batch size (default 8)")
     g.add_argument("--lr", type=float, help="learning rate (default 1e-4, Adam)")
     g.add_argument("--scheduler", choices=("none", "cosine", "step"))
+    g = p.add_argument_group("fine-tuning (docs/training.md: 10–50 frames of your own camera)")
+    g.add_argument("--init", metavar="WEIGHTS",
+                   help="start from these weights (a checkpoint or a packaged name such as "
+                        "ggcnn2-dr) with their model and preprocessing; options not given "
+                        "take the few-shot defaults (lr 3e-4, augment, encoder frozen for 10 "
+                        "epochs, 60 epochs, cosine, image-wise split, no validation split)")
+    g.add_argument("--freeze-encoder-epochs", type=int, metavar="N",
+                   help="keep the encoder (the layers before the first upsampling) fixed for "
+                        "the first N epochs")
+    g.add_argument("--cross-validate", type=int, metavar="K", default=None,
+                   help="k-fold cross-validation over frames: one fine-tune per fold, every "
+                        "held-out frame scored before and after (pooled, with 95 %% "
+                        "intervals; OUT/cv.json); needs --init")
+    g.add_argument("--final", action="store_true",
+                   help="with --cross-validate: then train on every frame (OUT/final/best.pt)")
     g = p.add_argument_group("run")
     g.add_argument("--out", help="run folder to create (checkpoints, logs)")
     g.add_argument("--config", help="YAML or TOML file of options (see docs/training.md)")
@@ -76,7 +91,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 DIRECT = ("dataset", "root", "split", "folds", "fold", "val_fraction", "input_size", "crop",
           "augment", "cache_dir", "model", "epochs", "batch_size", "lr", "scheduler", "out",
-          "device", "amp", "seed", "num_workers", "progress", "tensorboard")
+          "device", "amp", "seed", "num_workers", "progress", "tensorboard", "init",
+          "freeze_encoder_epochs")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -99,12 +115,20 @@ def config_from_args(args: argparse.Namespace):
         overrides["resume"] = args.resume
     elif "out" not in base and args.out is None:
         raise ConfigError("--out RUN_DIR is required (the folder for checkpoints and logs)")
-    return TrainConfig.from_dict(base, **overrides)
+    cfg = TrainConfig.from_dict(base, **overrides)
+    if cfg.init is not None and not args.resume:
+        from egagrasp.engine.finetune import few_shot_config
+
+        given = set(base) | {k for k, v in overrides.items() if v is not None}
+        cfg = few_shot_config(cfg, given)
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:
     from egagrasp.engine.train import train
 
+    if args.cross_validate is not None or args.final:
+        return _cross_validate(args)
     result = train(config_from_args(args))
     if result.rank != 0:  # under torchrun only rank 0 reports
         return 130 if result.interrupted else 0
@@ -129,4 +153,26 @@ def run(args: argparse.Namespace) -> int:
     if few:
         print(f"warning: few images ({', '.join(few)}; fewer than {FEW_IMAGES}): these "
               "accuracies say little beyond their 95 % intervals")
+    return 0
+
+
+def _cross_validate(args: argparse.Namespace) -> int:
+    from egagrasp.engine.config import ConfigError
+    from egagrasp.engine.finetune import cross_validate, summary_lines
+
+    if args.cross_validate is None:
+        raise ConfigError("--final goes with --cross-validate K")
+    if args.resume:
+        raise ConfigError("rerun the same --cross-validate command to resume it (finished "
+                          "folds are kept, an interrupted one continues)")
+    cfg = config_from_args(args)
+    if cfg.init is None:
+        raise ConfigError("--cross-validate evaluates a fine-tune: give --init WEIGHTS")
+    report = cross_validate(cfg, args.cross_validate, final=args.final)
+    if report.get("interrupted"):
+        print(f"stopped after {report['folds_done']} fold(s); rerun the same command to "
+              "continue")
+        return 130
+    print("\n".join(summary_lines(report)))
+    print(f"report: {cfg.out}/cv.json")
     return 0

@@ -63,11 +63,19 @@ class ItemSpec:
     pcd: Path | None = None  # Cornell point cloud, used when the depth TIFF is missing
     mask: Path | None = None
     shape: tuple[int, int] | None = None
+    #: metres per unit of an integer depth file (16-bit PNG / .npy of a frame folder)
+    depth_scale: float | None = None
+    #: grasps tried and failed (N, 5) in source pixels: negative evidence (``_failed.txt``)
+    negatives: np.ndarray | None = None
+    failed: Path | None = None  # the file the negatives came from
+    #: the labels describe only the neighbourhood of each grasp (a robot's attempts): the
+    #: loss is taken there alone (the ``known`` target map)
+    partial: bool = False
 
     @property
     def sources(self) -> list[Path]:
-        return [p for p in (self.label, self.rgb, self.depth, self.pcd, self.mask)
-                if p is not None]
+        return [p for p in (self.label, self.rgb, self.depth, self.pcd, self.mask,
+                            self.failed) if p is not None]
 
 
 @dataclass
@@ -79,6 +87,27 @@ class RawSample:
     depth: np.ndarray | None  # H×W float32 metres, holes NaN
     mask: np.ndarray | None  # H×W bool
     grasps: np.ndarray  # (N, 5) source pixels
+
+
+def known_region(grasps: np.ndarray, shape: tuple[int, int], min_radius: float = 8.0
+                 ) -> np.ndarray:
+    """0/1 float32 map of the pixels within max(opening/2, ``min_radius``) of a grasp centre:
+    where a partial label (one tried grasp) says something."""
+    h, w = int(shape[0]), int(shape[1])
+    out = np.zeros((h, w), np.float32)
+    g = geometry.as_grasps(grasps)
+    if not len(g):
+        return out
+    yy, xx = np.mgrid[0:h, 0:w]
+    for x, y, _, opening, _ in g:
+        r = max(float(opening) / 2, min_radius)
+        x0, x1 = max(int(x - r), 0), min(int(x + r) + 2, w)
+        y0, y1 = max(int(y - r), 0), min(int(y + r) + 2, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        d2 = (xx[y0:y1, x0:x1] - x) ** 2 + (yy[y0:y1, x0:x1] - y) ** 2
+        out[y0:y1, x0:x1][d2 <= r * r] = 1.0
+    return out
 
 
 def add_labels(report: io.LabelReport, kept: int, skipped: Counter) -> bool:
@@ -148,6 +177,8 @@ class ImageGraspDataset(GraspDataset):
         self.augmentation: Augmentation | None = augment or None
         self.seed = int(seed)
         self.skipped: Counter = skipped if skipped is not None else Counter()
+        #: items carry failed grasps or partial labels: samples get ``neg`` and ``known`` maps
+        self.extra_targets = any(it.negatives is not None or it.partial for it in items)
         self._windows: dict[int, CropWindow] = {}
         self._rng_key: tuple | None = None
         self._gen: np.random.Generator | None = None
@@ -183,7 +214,7 @@ class ImageGraspDataset(GraspDataset):
         depth = None
         if "depth" in parts:
             if it.depth is not None:
-                depth = io.read_depth(it.depth)
+                depth = io.read_depth(it.depth, depth_scale=it.depth_scale)
             elif it.pcd is not None:
                 depth = io.read_pcd_depth(it.pcd)
             if depth is not None:
@@ -217,11 +248,16 @@ class ImageGraspDataset(GraspDataset):
         if w is None and self.prep.view == "topdown":
             # the training crop of a top-down item: input_size² of the view around its labels
             s = self.prep.input_size
-            cx, cy = gt_centre(self.topdown_grasps(i))
+            g = self.topdown_grasps(i)
+            if not len(g):  # a frame of failed grasps only: centred on those
+                g = np.asarray(self.arrays(i).get("negatives", np.zeros((0, 5))))
+            cx, cy = gt_centre(g.reshape(-1, 5))
             w = CropWindow(int(round(cx - (s - 1) / 2)), int(round(cy - (s - 1) / 2)), s, s)
             self._windows[i] = w
         if w is None:
-            centre = gt_centre(self.items[i].grasps) if self.prep.crop == "gt" else None
+            it = self.items[i]
+            g = it.grasps if len(it.grasps) or it.negatives is None else it.negatives
+            centre = gt_centre(g) if self.prep.crop == "gt" else None
             w = crop_window(self.source_shape(i), self.prep, centre)
             self._windows[i] = w
         return w
@@ -378,6 +414,9 @@ class ImageGraspDataset(GraspDataset):
         g = view.grasps_from_source(raw.grasps, heights)
         g = g[np.isfinite(g).all(axis=1)]
         arrays = {"depth": view.height.astype(np.float32), "grasps": g.astype(np.float32)}
+        if it.negatives is not None and len(it.negatives):
+            n = view.grasps_from_source(it.negatives, view.label_heights(it.negatives, z))
+            arrays["negatives"] = n[np.isfinite(n).all(axis=1)].astype(np.float32)
         if view.rgb is not None:
             arrays["rgb"] = view.rgb
         return arrays
@@ -397,9 +436,10 @@ class ImageGraspDataset(GraspDataset):
         g = self.topdown_grasps(i)
         w = self.window(i)
         m = w.matrix
-        if self.augmentation is not None and len(g):
+        centres = g if len(g) else np.asarray(a.get("negatives", np.zeros((0, 5))))
+        if self.augmentation is not None and len(centres):
             rng = rng if rng is not None else self._rng()
-            cx, cy = g[int(rng.integers(len(g))), :2]
+            cx, cy = centres[int(rng.integers(len(centres))), :2]
             anywhere = float(self.prep.extra.get("crop_anywhere", 0.0))
             if anywhere > 0 and rng.random() < anywhere:
                 # a crop anywhere in the view: the network searches whole views at run time,
@@ -425,11 +465,11 @@ class ImageGraspDataset(GraspDataset):
         """Item ``i`` as the training contract's dict (augmented with ``rng`` — default the
         dataset's per-worker generator — when the dataset augments)."""
         i = int(i)
-        rgb, depth, grasps, _ = self.view(i, rng)
+        rgb, depth, grasps, m = self.view(i, rng)
         x = to_network_input(rgb, depth, self.prep)
         s = self.prep.input_size
         q, cos, sin, width = draw_targets(grasps, (s, s), width_scale=self.prep.width_scale)
-        return {
+        out = {
             "x": torch.from_numpy(x),
             "quality": torch.from_numpy(q[None]),
             "cos": torch.from_numpy(cos[None]),
@@ -437,6 +477,25 @@ class ImageGraspDataset(GraspDataset):
             "width": torch.from_numpy(width[None]),
             "index": i,
         }
+        if self.extra_targets:
+            neg = self.negatives_view(i, m)
+            neg_map = draw_targets(neg, (s, s))[0]
+            known = (known_region(np.concatenate([grasps, neg]), (s, s))
+                     if self.items[i].partial else np.ones((s, s), np.float32))
+            out["neg"] = torch.from_numpy(neg_map[None])
+            out["known"] = torch.from_numpy(known[None])
+        return out
+
+    def negatives_view(self, i: int, matrix: np.ndarray) -> np.ndarray:
+        """Item ``i``'s failed grasps (N, 5) in the pixels ``matrix`` maps to (the matrix
+        :meth:`view` returned)."""
+        it = self.items[i]
+        if it.negatives is None or not len(it.negatives):
+            return np.zeros((0, 5))
+        if self.prep.view == "topdown":
+            n = np.asarray(self.arrays(i).get("negatives", np.zeros((0, 5))), np.float64)
+            return geometry.transform(n.reshape(-1, 5), matrix)
+        return geometry.transform(it.negatives, matrix)
 
     def __getitem__(self, i: int) -> dict:
         if not -len(self) <= int(i) < len(self):

@@ -5,8 +5,12 @@ Any folder tree of ``<prefix>_grasps.txt`` files (lines ``x;y;θ;w;h``, θ in de
 
 * ``<prefix>_RGB.png`` (needed when the model uses RGB),
 * ``<prefix>_<depth>_depth.tiff`` (``depth='perfect'`` or ``'stereo'``) or, failing that,
-  ``<prefix>_depth.tiff`` — float32 metres (needed when the model uses depth),
-* ``<prefix>_mask.png`` (optional).
+  ``<prefix>_depth.tiff`` — float32 metres — or the 16-bit ``<prefix>_depth.png`` / ``.npy``
+  of a frame folder (:mod:`egagrasp.data.frames`, units of its camera.json's
+  ``depth_scale``) (needed when the model uses depth),
+* ``<prefix>_mask.png`` (optional),
+* ``<prefix>_failed.txt`` (optional): grasps that were tried and failed, same format
+  (negative evidence, ``loss_negative``).
 
 The object id of an item is its parent folder's name (Jacquard keeps one folder per object);
 the item id is ``<folder>/<prefix>`` relative to the root.  Default crop
@@ -63,13 +67,22 @@ class FolderDataset(ImageGraspDataset):
         for label in labels:
             prefix = label.name[: -len(SUFFIX)]
             grasps, report = io.read_jacquard_grasps(label)
-            if len(grasps) == 0:
+            failed = label.with_name(f"{prefix}_failed.txt")
+            negatives = io.read_jacquard_grasps(failed)[0] if failed.is_file() else None
+            if len(grasps) == 0 and negatives is not None and len(negatives):
+                report.skipped.pop("empty_file", None)  # a frame of failures only
+            elif len(grasps) == 0:
                 add_labels(report, 0, skipped)
                 continue
             rgb = label.with_name(f"{prefix}_RGB.png")
             depth_path = next((p for p in (label.with_name(f"{prefix}_{depth}_depth.tiff"),
-                                           label.with_name(f"{prefix}_depth.tiff"))
+                                           label.with_name(f"{prefix}_depth.tiff"),
+                                           label.with_name(f"{prefix}_depth.png"),
+                                           label.with_name(f"{prefix}_depth.npy"))
                                if p.is_file()), None)
+            depth_scale = None
+            if depth_path is not None and depth_path.suffix in (".png", ".npy"):
+                depth_scale = _depth_scale(label, prefix)
             mask = label.with_name(f"{prefix}_mask.png")
             if needs_rgb(prep) and not rgb.is_file():
                 skipped["image_missing_rgb"] += 1
@@ -89,7 +102,10 @@ class FolderDataset(ImageGraspDataset):
                 continue
             if shape != (0, 0):
                 grasps = io.check_labels(grasps, shape, report)
-            if not add_labels(report, len(grasps), skipped):
+                if negatives is not None:
+                    negatives = io.check_labels(negatives, shape, io.LabelReport(failed))
+            n_neg = 0 if negatives is None else len(negatives)
+            if not add_labels(report, len(grasps) or n_neg, skipped):
                 continue
             rel = label.parent.relative_to(root).as_posix()
             items.append(ItemSpec(
@@ -97,7 +113,10 @@ class FolderDataset(ImageGraspDataset):
                 object_id=label.parent.name if rel != "." else root.name,
                 label=label, grasps=grasps,
                 rgb=rgb if rgb.is_file() else None, depth=depth_path,
-                mask=mask if mask.is_file() else None, shape=None if shape == (0, 0) else shape))
+                mask=mask if mask.is_file() else None, shape=None if shape == (0, 0) else shape,
+                depth_scale=depth_scale, negatives=negatives if n_neg else None,
+                failed=failed if failed.is_file() else None,
+                partial=_partial(label.with_name(f"{prefix}_labels.json"))))
         super().__init__(items, prep, augment=augment, cache_dir=cache_dir, cache=cache,
                          seed=seed, roots=(root,), skipped=skipped, options={"depth": depth})
 
@@ -105,3 +124,29 @@ class FolderDataset(ImageGraspDataset):
     def _not_found(cls, root: Path) -> DatasetError:
         return DatasetError(f"dataset not found at {root}: expected *{SUFFIX} files "
                             f"({cls.layout})")
+
+
+def _depth_scale(label: Path, prefix: str) -> float:
+    """Metres per unit of a frame folder's integer depth: ``<prefix>_camera.json`` or
+    ``camera.json`` beside the label, ``depth_scale`` (default 0.001: millimetres)."""
+    from egagrasp.data.frames import DEFAULT_DEPTH_SCALE, read_camera_json
+
+    for cam in (label.with_name(f"{prefix}_camera.json"), label.with_name("camera.json")):
+        if cam.is_file():
+            scale = read_camera_json(cam)[1]
+            return DEFAULT_DEPTH_SCALE if scale is None else scale
+    return DEFAULT_DEPTH_SCALE
+
+
+def _partial(sidecar: Path) -> bool:
+    """Whether a frame's sidecar says its labels are partial (``"labels": "partial"``: a
+    robot's attempts, :func:`egagrasp.data.runs.from_runs`)."""
+    if not sidecar.is_file():
+        return False
+    import json
+
+    try:
+        data = json.loads(sidecar.read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("labels") == "partial"

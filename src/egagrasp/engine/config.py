@@ -51,8 +51,8 @@ class TrainConfig:
     Data: ``dataset`` (an :func:`egagrasp.data.open_dataset` kind: cornell | jacquard | folder),
     ``root``, ``dataset_options`` (passed to ``open_dataset``), ``split`` (``iw`` image-wise or
     ``ow`` object-wise), ``folds`` (k of the k-fold split; 10 → 90 % train / 10 % test as in the
-    paper), ``fold`` (which fold is the test split, 0…k-1), ``val_fraction`` (share of the
-    *training* part held out for model selection; 0 = no validation, the last epoch is kept),
+    paper; 1 = no test split, every item trains), ``fold`` (which fold is the test split,
+    0…k-1), ``val_fraction`` (share of the *training* part held out for model selection; 0 = no validation, the last epoch is kept),
     ``augment``, ``input_size``, ``crop``, ``preprocessing`` (other
     :class:`~egagrasp.preprocessing.Preprocessing` fields, e.g. ``width_scale``).
 
@@ -61,7 +61,14 @@ class TrainConfig:
     ``optimizer``, ``weight_decay``, ``scheduler`` (per-epoch: none | cosine to ``min_lr`` |
     step ×``step_gamma`` every ``step_size`` epochs), ``loss_quality``/``loss_angle``/
     ``loss_width`` (α, β, γ), ``loss_positive_weight`` (k: labelled pixels weigh ``1 + k``
-    in every loss term; 0 = the paper's plain mean), ``grad_clip`` (max gradient norm, 0 = off).
+    in every loss term; 0 = the paper's plain mean), ``loss_negative`` (weight of the
+    quality term at grasps that were tried and failed, a dataset's ``_failed.txt``: it pushes
+    the quality down there; 0 = ignore them), ``grad_clip`` (max gradient norm, 0 = off).
+
+    Fine-tuning: ``init`` (a checkpoint or packaged name whose weights start the run; its
+    model, options, input size and preprocessing are used, so the result runs exactly as the
+    original), ``freeze_encoder_epochs`` (the encoder — every layer before the first
+    upsampling — is not trained for the first N epochs).
 
     Runtime: ``seed``, ``deterministic``, ``device``, ``amp``, ``channels_last``, ``sync_bn``
     (SyncBatchNorm in distributed CUDA runs), ``num_workers``, ``cache_dir``, ``out`` (run
@@ -93,6 +100,9 @@ class TrainConfig:
     loss_width: float = 5.0
     loss_positive_weight: float = 0.0
     grad_clip: float = 0.0
+    loss_negative: float = 1.0
+    init: str | None = None
+    freeze_encoder_epochs: int = 0
     augment: bool | None = None
     input_size: int = 224
     crop: str = "center"
@@ -118,8 +128,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
-        ints = {"folds": 2, "epochs": 1, "batch_size": 1, "input_size": 8, "step_size": 1,
-                "val_every": 1, "top_k": 1, "fold": 0}
+        ints = {"folds": 1, "epochs": 1, "batch_size": 1, "input_size": 8, "step_size": 1,
+                "val_every": 1, "top_k": 1, "fold": 0, "freeze_encoder_epochs": 0}
         for name, low in ints.items():
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -128,7 +138,8 @@ class TrainConfig:
             raise ConfigError(f"fold must be in 0..{self.folds - 1} (folds={self.folds}); "
                               f"got {self.fold}")
         floats = ("val_fraction", "lr", "weight_decay", "step_gamma", "min_lr", "loss_quality",
-                  "loss_angle", "loss_width", "loss_positive_weight", "grad_clip")
+                  "loss_angle", "loss_width", "loss_positive_weight", "grad_clip",
+                  "loss_negative")
         for name in floats:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
@@ -157,7 +168,7 @@ class TrainConfig:
         for name in ("dataset_options", "model_options", "preprocessing"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a mapping; got {getattr(self, name)!r}")
-        for name in ("root", "cache_dir", "resume"):
+        for name in ("root", "cache_dir", "resume", "init"):
             value = getattr(self, name)
             if value is not None:
                 setattr(self, name, os.fspath(value))
@@ -177,7 +188,8 @@ class TrainConfig:
     @property
     def loss_weights(self) -> dict[str, float]:
         return {"quality": self.loss_quality, "angle": self.loss_angle,
-                "width": self.loss_width, "positive_weight": self.loss_positive_weight}
+                "width": self.loss_width, "positive_weight": self.loss_positive_weight,
+                "negative": self.loss_negative}
 
     # -- (de)serialisation -----------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:

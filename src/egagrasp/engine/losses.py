@@ -9,6 +9,16 @@ mean; α=1, β=10, γ=5 as in the paper (REFERENCE.md §1).
 whose labels cover a few per cent of the image (simulated, physically verified grasps) make
 the plain mean favour "no grasp anywhere"; the weight restores the positives' share of the
 gradient (docs/model-card.md).
+
+Two optional target maps (B×1×H×W, present when the dataset has such labels):
+
+* ``known`` (0/1): where the labels say anything.  Robot-labelled frames (``egagrasp data
+  from-runs``) know only the neighbourhood of the grasp that was tried; every term is then
+  the weighted mean over known pixels alone, so the rest of the frame is not taught "no
+  grasp here".
+* ``neg`` (0/1): the centre regions of grasps that were tried and failed.  The quality term
+  adds ``negative``·``neg`` (where the target is not positive) to its weights, pushing the
+  predicted quality at a failed grasp towards 0 — the negative evidence of a failed attempt.
 """
 
 from __future__ import annotations
@@ -43,7 +53,7 @@ class GraspLoss(NamedTuple):
 
 def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0,
                angle: float = 10.0, width: float = 5.0,
-               positive_weight: float = 0.0) -> GraspLoss:
+               positive_weight: float = 0.0, negative: float = 1.0) -> GraspLoss:
     """Weighted smooth-L1 loss of predicted grasp maps against targets.
 
     Args:
@@ -52,17 +62,30 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
         target: mapping with the same four keys, each B×1×H×W (a dataset batch works as is).
         quality, angle, width: the weights α, β, γ.
         positive_weight: extra weight k of labelled pixels (``1 + k·q_target``); 0 = off.
+        negative: weight of the quality term at failed grasps (``target["neg"]``).
 
     The terms are computed in float32 even when the network ran under autocast.
     """
     if not positive_weight >= 0:
         raise ValueError(f"positive_weight must be >= 0, got {positive_weight!r}")
+    if not negative >= 0:
+        raise ValueError(f"negative must be >= 0, got {negative!r}")
     terms = {}
-    weight = None
-    if positive_weight > 0:
-        q = target["quality"].to(device=pred.quality.device, dtype=torch.float32)
+    weight = weight_q = None
+    dev = pred.quality.device
+    known = target.get("known")
+    neg = target.get("neg")
+    if positive_weight > 0 or known is not None or (neg is not None and negative > 0):
+        q = target["quality"].to(device=dev, dtype=torch.float32)
         weight = 1.0 + float(positive_weight) * q
-        weight = weight / weight.sum()
+        if known is not None:
+            weight = weight * known.to(device=dev, dtype=torch.float32)
+        weight_q = weight
+        if neg is not None and negative > 0:
+            weight_q = weight + float(negative) * neg.to(device=dev, dtype=torch.float32) \
+                * (q <= 0)
+        weight = weight / weight.sum().clamp_min(1e-12)
+        weight_q = weight_q / weight_q.sum().clamp_min(1e-12)
     for head in HEADS:
         p = getattr(pred, head)
         t = target[head]
@@ -75,7 +98,8 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
         if weight is None:
             terms[head] = F.smooth_l1_loss(p.float(), t)
         else:
-            terms[head] = (F.smooth_l1_loss(p.float(), t, reduction="none") * weight).sum()
+            w = weight_q if head == "quality" else weight
+            terms[head] = (F.smooth_l1_loss(p.float(), t, reduction="none") * w).sum()
     total = quality * terms["quality"] + angle * (terms["cos"] + terms["sin"]) \
         + width * terms["width"]
     return GraspLoss(total=total, **terms)

@@ -45,7 +45,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, Subset, get_worker_info
 
-from egagrasp.data.base import TARGET_KEYS
+from egagrasp.data.base import EXTRA_TARGETS, TARGET_KEYS
 from egagrasp.data.guard import SkipLog, SkipUnreadable, collate
 from egagrasp.errors import DatasetError, EgaGraspError
 from egagrasp.fileio import atomic_write
@@ -409,6 +409,14 @@ def split_indices(cfg: TrainConfig, dataset) -> tuple[np.ndarray, np.ndarray, np
 
     n = len(dataset)
     groups = None if cfg.split == "iw" else [str(g) for g in dataset.object_ids]
+    if cfg.folds == 1:  # no test split: every item trains (a fine-tune's final model)
+        idx = np.arange(n, dtype=np.int64)
+        if cfg.val_fraction > 0 and n >= 2:
+            train, val = splits.train_val_split(idx, cfg.val_fraction, seed=cfg.split_seed,
+                                                groups=groups)
+            return (np.asarray(train, dtype=np.int64), np.asarray(val, dtype=np.int64),
+                    np.zeros(0, dtype=np.int64))
+        return idx, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     try:
         trainval, test = splits.kfold_split(n if groups is None else groups, cfg.folds,
                                             cfg.fold, seed=cfg.split_seed)
@@ -618,6 +626,17 @@ class _Trainer:
         _seed_all(derive_seed(cfg.seed, "init"))
         model = models.build(cfg.model, in_channels=self.prep.in_channels, **cfg.model_options)
         _check_input_size(model, cfg.input_size)
+        if cfg.init is not None:  # fine-tuning: start from those weights (resume overwrites)
+            from egagrasp.models import checkpoint
+            from egagrasp.models.hub import resolve
+
+            model.load_state_dict(checkpoint.read(resolve(cfg.init))["state_dict"])
+        self.encoder = encoder_parameters(model) if cfg.freeze_encoder_epochs else []
+        if cfg.freeze_encoder_epochs and not self.encoder:
+            raise ConfigError(f"freeze_encoder_epochs: {cfg.model} has no encoder this can "
+                              "find (no upsampling layer)")
+        if cfg.freeze_encoder_epochs and ctx.enabled:
+            raise ConfigError("freeze_encoder_epochs is not supported in distributed runs")
         model.preprocessing = self.prep
         model.to(self.device, memory_format=self.memory_format)
         if ctx.enabled and cfg.sync_bn and self.cuda:
@@ -763,6 +782,9 @@ class _Trainer:
                    desc=f"epoch {e + 1}/{cfg.epochs}", dynamic_ncols=True,
                    disable=None if show else True)  # None: shown on a terminal only
         self.net.train()
+        frozen = e < cfg.freeze_encoder_epochs
+        for p_ in self.encoder:
+            p_.requires_grad_(not frozen)
         t0 = time.perf_counter() - elapsed
         last_post = 0.0
         it = iter(self.loader)
@@ -780,7 +802,7 @@ class _Trainer:
                 continue
             step = self.step_in_epoch
             x = batch["x"].to(self.device, non_blocking=True, memory_format=self.memory_format)
-            target = {k: batch[k].to(self.device, non_blocking=True) for k in TARGET_KEYS}
+            target = {k: batch[k].to(self.device, non_blocking=True) for k in TARGET_KEYS + EXTRA_TARGETS if k in batch}
             # dropout etc. draw from a generator seeded per step: resumable anywhere
             s = derive_seed(cfg.seed, "step", e, step, ctx.rank)
             torch.default_generator.manual_seed(s)
@@ -853,7 +875,7 @@ class _Trainer:
                     if "x" not in batch:
                         continue
                     x = batch["x"].to(self.device, memory_format=self.memory_format)
-                    target = {k: batch[k].to(self.device) for k in TARGET_KEYS}
+                    target = {k: batch[k].to(self.device) for k in TARGET_KEYS + EXTRA_TARGETS if k in batch}
                     out = module(x)
                     loss_sum += grasp_loss(out, target, **self.cfg.loss_weights).total.item() \
                         * x.shape[0]
@@ -942,6 +964,10 @@ class _Trainer:
                      + (f", step {self.step_in_epoch}" if self.step_in_epoch else ""))
         n_params = sum(p.numel() for p in self.model.parameters())
         opts = "".join(f" {k}={v}" for k, v in cfg.model_options.items())
+        if cfg.init:
+            log.info(f"fine-tuning from {cfg.init}"
+                     + (f", encoder frozen for the first {cfg.freeze_encoder_epochs} epoch(s)"
+                        if cfg.freeze_encoder_epochs else ""))
         log.info(f"model {cfg.model}{opts} ({n_params:,} parameters); "
                  f"{cfg.dataset} at {cfg.root}: {len(self.train_idx)} train / "
                  f"{len(self.val_idx)} val / {len(self.test_idx)} test images "
@@ -1092,6 +1118,43 @@ class _Trainer:
             history=list(self.history), interrupted=interrupted, rank=self.ctx.rank)
 
 
+def init_config(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with the model, its options, the input size and the preprocessing of the
+    checkpoint ``cfg.init`` (a path or packaged name), so a fine-tuned model runs exactly as
+    the one it started from; ConfigError when ``cfg`` asks for another architecture."""
+    from egagrasp.models import checkpoint
+    from egagrasp.models.hub import resolve
+
+    if cfg.init is None:
+        return cfg
+    try:
+        ck = checkpoint.read(resolve(cfg.init))
+    except EgaGraspError as exc:
+        raise ConfigError(f"init {cfg.init}: {exc}") from exc
+    model = ck["model"]
+    prep = dict(ck["preprocessing"])
+    input_size, crop = int(prep.pop("input_size")), prep.pop("crop", "center")
+    return cfg.replace(model=model["name"], model_options=dict(model.get("options") or {}),
+                       input_size=input_size, crop=crop, preprocessing=prep)
+
+
+def encoder_parameters(model: nn.Module) -> list[nn.Parameter]:
+    """The encoder's parameters: every layer registered before the network's first
+    upsampling layer (``nn.Upsample``, a transposed convolution, or a module named
+    ``up*``/``decoder*``) — the part ``freeze_encoder_epochs`` keeps fixed."""
+    params: list[nn.Parameter] = []
+    for name, m in model.named_modules():
+        if not name:
+            continue
+        leaf = name.rsplit(".", 1)[-1]
+        if isinstance(m, (nn.Upsample, nn.ConvTranspose2d)) or leaf.startswith(
+                ("up", "decoder")):
+            return params
+        if not list(m.children()):
+            params += list(m.parameters(recurse=False))
+    return []  # no upsampling found: no encoder to freeze (never the whole network)
+
+
 def train(config: TrainConfig, *, dataset: Dataset | None = None,
           eval_dataset: Dataset | None = None,
           on_step: Callable[[int, int], None] | None = None) -> RunResult:
@@ -1109,6 +1172,8 @@ def train(config: TrainConfig, *, dataset: Dataset | None = None,
     Raises :class:`~egagrasp.engine.config.ConfigError` for invalid options and
     ``DatasetError`` for a missing dataset, before any training starts.
     """
+    if config.init is not None and config.resume is None:
+        config = init_config(config)
     device_type = resolve_device(config.device)
     ctx = init_from_env(device_type)
     datasets = None if dataset is None else (dataset, eval_dataset or dataset)

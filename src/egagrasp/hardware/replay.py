@@ -47,9 +47,15 @@ def find_frames(folder: str | os.PathLike) -> list[tuple[Path, Path]]:
             if d.is_file():
                 pairs.append((c, d))
                 break
+    if not pairs:  # a frame folder (egagrasp capture): <prefix>_RGB.png + <prefix>_depth.*
+        from egagrasp.data.frames import find_frames as find_frame_files
+
+        pairs = [(f.rgb, f.depth) for f in find_frame_files(folder, recursive=False)
+                 if f.rgb is not None and f.depth is not None]
     if not pairs:
         raise DatasetError(f"no frames in {folder}: expected color.png + depth.png (or "
-                           "color_NNNNNN.png + depth_NNNNNN.png pairs) and camera.json")
+                           "color_NNNNNN.png + depth_NNNNNN.png pairs, or a captured folder's "
+                           "<prefix>_RGB.png + <prefix>_depth.png) and camera.json")
     return pairs
 
 

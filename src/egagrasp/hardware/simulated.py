@@ -44,17 +44,21 @@ class SimCell:
         intrinsics: camera intrinsics (default: the simulator's 224² camera).
         tilt_deg: camera tilt from straight down (0.8 m from the table centre).
         materials: object materials to draw from (``opaque``, ``transparent``, ``specular``).
+        kinds: object kinds scenes draw from (:data:`egagrasp.sim.scenes.KINDS`, the
+            everyday ones of :mod:`egagrasp.sim.objects`); default the simulator's default.
     """
 
     def __init__(self, layout: str = "clutter", seed: int = 0, index: int = 0,
                  split: str = "test", intrinsics: CameraIntrinsics | None = None,
-                 tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",)) -> None:
+                 tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",),
+                 kinds: tuple[str, ...] | None = None) -> None:
         from egagrasp.sim.camera import SimCamera, default_pose
         from egagrasp.sim.gripper import GripperParams
         from egagrasp.sim.world import World
 
         self.layout, self.seed, self.index, self.split = layout, int(seed), int(index), split
         self.materials = tuple(materials)
+        self.kinds = None if kinds is None else tuple(kinds)
         self.world = World()
         self.camera = SimCamera(intrinsics, default_pose(0.8, tilt_deg))
         self.gripper_params = GripperParams()
@@ -77,8 +81,9 @@ class SimCell:
         from egagrasp.sim.gripper import Gripper
         from egagrasp.sim.scenes import build_scene, plan_scene
 
+        extra = {} if self.kinds is None else {"kinds": self.kinds}
         plan = plan_scene(self.index, self.seed, self.layout, self.split,
-                          materials=self.materials)
+                          materials=self.materials, **extra)
         self.scene = build_scene(self.world, plan)
         # World.reset removes every body: the gripper is rebuilt with each scene
         self.gripper = Gripper(self.world, self.gripper_params)
