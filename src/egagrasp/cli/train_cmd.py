@@ -119,8 +119,15 @@ def config_from_args(args: argparse.Namespace):
     if cfg.init is not None and not args.resume:
         from egagrasp.engine.finetune import few_shot_config
 
+        from egagrasp.engine.train import init_config
+
         given = set(base) | {k for k, v in overrides.items() if v is not None}
         cfg = few_shot_config(cfg, given)
+        wanted = cfg.model if "model" in given else None
+        cfg = init_config(cfg)
+        if wanted is not None and wanted != cfg.model:
+            raise ConfigError(f"--init {cfg.init} is a {cfg.model}; it cannot fine-tune into "
+                              f"a {wanted} (leave --model out)")
     return cfg
 
 

@@ -617,7 +617,8 @@ class _Trainer:
         # the dataset resolves defaults (e.g. Cornell's centre-crop size); the checkpoint must
         # record the resolved values, or inference on camera frames would crop differently
         resolved = getattr(self.train_ds, "prep", None)
-        if isinstance(resolved, Preprocessing):
+        # (a fine-tune keeps its starting model's preprocessing exactly: it runs as that one)
+        if isinstance(resolved, Preprocessing) and cfg.init is None:
             self.prep = resolved
         self.train_idx, self.val_idx, self.test_idx = split_indices(cfg, self.train_ds)
         self.workers = default_workers() if cfg.num_workers is None else cfg.num_workers

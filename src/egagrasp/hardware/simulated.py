@@ -46,12 +46,14 @@ class SimCell:
         materials: object materials to draw from (``opaque``, ``transparent``, ``specular``).
         kinds: object kinds scenes draw from (:data:`egagrasp.sim.scenes.KINDS`, the
             everyday ones of :mod:`egagrasp.sim.objects`); default the simulator's default.
+        fresh_scenes: every frame shows a new scene (independent trials, for measuring a
+            success rate with an interval), instead of clearing the table first.
     """
 
     def __init__(self, layout: str = "clutter", seed: int = 0, index: int = 0,
                  split: str = "test", intrinsics: CameraIntrinsics | None = None,
                  tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",),
-                 kinds: tuple[str, ...] | None = None) -> None:
+                 kinds: tuple[str, ...] | None = None, fresh_scenes: bool = False) -> None:
         from egagrasp.sim.camera import SimCamera, default_pose
         from egagrasp.sim.gripper import GripperParams
         from egagrasp.sim.world import World
@@ -59,6 +61,8 @@ class SimCell:
         self.layout, self.seed, self.index, self.split = layout, int(seed), int(index), split
         self.materials = tuple(materials)
         self.kinds = None if kinds is None else tuple(kinds)
+        self.fresh_scenes = bool(fresh_scenes)
+        self._frames = 0
         self.world = World()
         self.camera = SimCamera(intrinsics, default_pose(0.8, tilt_deg))
         self.gripper_params = GripperParams()
@@ -120,8 +124,9 @@ class SimulatedCamera:
     def read(self) -> Frame:
         cell = self.cell
         cell.clear_bin()
-        if not cell.objects_on_table():
+        if not cell.objects_on_table() or (cell.fresh_scenes and cell._frames):
             cell.new_scene()
+        cell._frames += 1
         materials = {b: cell.scene.materials.get(b, "opaque") for b in cell.scene.bodies}
         f = cell.camera.capture(cell.world, materials, cell.rng)
         return make_frame(f.rgb, f.depth, f.intrinsics, timestamp=cell.world.sim_time,

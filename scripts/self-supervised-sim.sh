@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The robot labels its own grasps, end to end in simulation (issue 14; docs/training.md):
+#   1. collect: `egagrasp run --camera sim --robot sim` on everyday objects the packaged
+#      default was never trained on (their test split), saving every attempt;
+#   2. convert: `egagrasp data from-runs` (successes → labels, failures → negative evidence);
+#   3. train:   `egagrasp train --init ggcnn2-dr` on those frames (partial labels);
+#   4. measure: the success rate on held-out scenes of the same objects (another seed, a
+#      fresh scene per attempt), before (ggcnn2-dr) and after (the fine-tuned weights).
+# Every step skips what is done, so rerunning continues.  Usage:
+#   bash scripts/self-supervised-sim.sh [WORKDIR] [COLLECT_ATTEMPTS] [TEST_ATTEMPTS]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=$(realpath -m "${1:-runs/self-supervised}")
+N=${2:-300}
+T=${3:-200}
+SIM=(--camera sim --robot sim --sim-kinds everyday --sim-layout nonclutter --sim-fresh-scenes)
+mkdir -p "$WORK"
+if [ ! -f "$WORK/collect/summary.json" ]; then
+  rm -rf "$WORK/collect"
+  egagrasp run "${SIM[@]}" --seed 100 --attempts "$N" --run-dir "$WORK/collect" \
+    > "$WORK/collect.log" 2>&1
+fi
+if [ ! -f "$WORK/frames/camera.json" ]; then
+  egagrasp data from-runs "$WORK/collect" --out "$WORK/frames" > "$WORK/convert.log" 2>&1
+fi
+if [ ! -f "$WORK/train/results.json" ]; then
+  if [ -f "$WORK/train/last.pt" ]; then
+    egagrasp train --resume "$WORK/train" --no-progress >> "$WORK/train.log" 2>&1
+  else
+    egagrasp train --dataset folder --root "$WORK/frames" --init ggcnn2-dr --folds 1 \
+      --epochs 20 --out "$WORK/train" --no-progress --no-tensorboard >> "$WORK/train.log" 2>&1
+  fi
+fi
+for w in before after; do
+  if [ ! -f "$WORK/test-$w/summary.json" ]; then
+    rm -rf "$WORK/test-$w"
+    weights=ggcnn2-dr; [ $w = after ] && weights="$WORK/train/best.pt"
+    egagrasp run "${SIM[@]}" --seed 200 --attempts "$T" --weights "$weights" \
+      --run-dir "$WORK/test-$w" --no-save-frames > "$WORK/test-$w.log" 2>&1
+  fi
+  python - "$WORK/test-$w/summary.json" "$w" <<'PY'
+import json, sys
+from egagrasp.grasp.metric import accuracy_text
+s = json.load(open(sys.argv[1])); o = s["outcomes"]
+print(f"{sys.argv[2]:>6}: success {accuracy_text(o['success'], s['attempts'])} of all attempts "
+      f"(no grasp found {o['no_grasp']})")
+PY
+done

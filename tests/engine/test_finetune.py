@@ -1,0 +1,104 @@
+"""Fine-tuning: ``train --init`` starts from the given weights with their preprocessing, the
+encoder freeze keeps exactly those layers fixed, and the k-fold report's "before" equals an
+independent evaluation of the starting weights."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from egagrasp import models
+from egagrasp.cli.main import main as cli_main
+from egagrasp.data import open_dataset
+from egagrasp.engine.config import ConfigError, TrainConfig
+from egagrasp.engine.evaluate import evaluate
+from egagrasp.engine.finetune import cross_validate
+from egagrasp.engine.train import encoder_parameters, init_config, split_indices, train
+from egagrasp.models.registry import available
+from egagrasp.preprocessing import Preprocessing
+
+
+@pytest.mark.parametrize("name", available())
+def test_every_model_has_an_encoder_before_its_first_upsampling(name):
+    net = models.build(name, in_channels=1)
+    enc = encoder_parameters(net)
+    ids = {id(p) for p in enc}
+    n_all = sum(1 for _ in net.parameters())
+    assert 0 < len(enc) < n_all
+    # the parameters registered last (an output head) are never encoder
+    assert id(list(net.parameters())[-1]) not in ids
+
+
+def test_init_config_takes_the_checkpoints_model_and_preprocessing():
+    cfg = init_config(TrainConfig(init="ggcnn2-dr", model="eganet", input_size=224))
+    net = models.load("ggcnn2-dr")
+    assert cfg.model == "ggcnn2" and cfg.input_size == net.preprocessing.input_size
+    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
+    assert prep == net.preprocessing
+    with pytest.raises(ConfigError, match="init nope.pt"):
+        init_config(TrainConfig(init="nope.pt"))
+
+
+def _cfg(cornell_root: Path, out: Path, **kw) -> TrainConfig:
+    opts = dict(dataset="cornell", root=str(cornell_root), init="ggcnn2-dr", epochs=1,
+                batch_size=4, lr=1e-3, num_workers=0, out=str(out), progress=False,
+                tensorboard=False, augment=True, val_fraction=0.0, folds=1)
+    opts.update(kw)
+    return TrainConfig(**opts)
+
+
+def test_frozen_encoder_stays_the_init_weights_and_the_rest_learns(cornell_root, tmp_path):
+    res = train(_cfg(cornell_root, tmp_path / "run", freeze_encoder_epochs=1))
+    start = models.load("ggcnn2-dr")
+    after = models.load(res.best_checkpoint)
+    assert after.preprocessing == start.preprocessing
+    enc = {n for n, p in start.named_parameters()
+           if id(p) in {id(q) for q in encoder_parameters(start)}}
+    sa, sb = dict(start.named_parameters()), dict(after.named_parameters())
+    assert enc and all(torch.equal(sa[n], sb[n]) for n in enc)
+    assert any(not torch.equal(sa[n], sb[n]) for n in sa if n not in enc)
+    # folds = 1: every image trains, none is held out
+    train_idx, val, test = split_indices(_cfg(cornell_root, tmp_path), open_dataset(
+        "cornell", cornell_root, cache=False))
+    assert len(train_idx) == 10 and len(val) == len(test) == 0
+
+
+def test_cross_validation_scores_every_frame_once_before_and_after(cornell_root, tmp_path):
+    cfg = _cfg(cornell_root, tmp_path / "cv")
+    report = cross_validate(cfg, 2, log=lambda *_: None)
+    assert report["frames"] == 10 and report["before"]["total"] == 10
+    held = sorted(i for f in report["folds"] for i in f["images"])
+    assert held == list(range(10))
+    # "before" = the packaged weights evaluated on all ten frames, computed independently
+    net = models.load("ggcnn2-dr")
+    ds = open_dataset("cornell", cornell_root, prep=net.preprocessing, cache=False)
+    assert report["before"]["correct"] == evaluate(net, ds).correct
+    saved = json.loads((tmp_path / "cv" / "cv.json").read_text())
+    assert saved["after"] == report["after"]
+    # finished folds are not trained again
+    best = tmp_path / "cv" / "fold_0" / "best.pt"
+    stamp = best.stat().st_mtime_ns
+    assert cross_validate(cfg, 2, log=lambda *_: None)["after"] == report["after"]
+    assert best.stat().st_mtime_ns == stamp
+
+
+def test_train_init_cli_uses_few_shot_defaults(cornell_root, tmp_path, capsys):
+    from egagrasp.cli.train_cmd import add_parser, config_from_args
+
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["train", "--dataset", "cornell", "--root", str(cornell_root),
+                              "--init", "ggcnn2-dr", "--lr", "0.01", "--out",
+                              str(tmp_path / "r")])
+    cfg = config_from_args(args)
+    assert cfg.lr == 0.01  # given: kept
+    assert cfg.freeze_encoder_epochs == 10 and cfg.augment is True and cfg.split == "iw"
+    assert cfg.model == "ggcnn2"
+    rc = cli_main(["train", "--dataset", "cornell", "--root", str(cornell_root), "--final",
+                   "--out", str(tmp_path / "x")])
+    assert rc == 2 and "--cross-validate" in capsys.readouterr().err
