@@ -86,9 +86,9 @@ def test_cross_validation_scores_every_frame_once_before_and_after(cornell_root,
 
 
 def test_train_init_cli_uses_few_shot_defaults(cornell_root, tmp_path, capsys):
-    from egagrasp.cli.train_cmd import add_parser, config_from_args
-
     import argparse
+
+    from egagrasp.cli.train_cmd import add_parser, config_from_args
 
     parser = argparse.ArgumentParser()
     add_parser(parser.add_subparsers())

@@ -118,7 +118,6 @@ def config_from_args(args: argparse.Namespace):
     cfg = TrainConfig.from_dict(base, **overrides)
     if cfg.init is not None and not args.resume:
         from egagrasp.engine.finetune import few_shot_config
-
         from egagrasp.engine.train import init_config
 
         given = set(base) | {k for k, v in overrides.items() if v is not None}
