@@ -9,8 +9,8 @@ from egagrasp.cli.main import build_parser, iter_commands, main
 from egagrasp.models import DEFAULT_WEIGHTS, hub
 
 BACKEND_COMMANDS = {"predict", "demo", "run", "serve", "visualize", "sim benchmark",
-                    "bench service"}
-TORCH_ONLY = {"evaluate", "export", "bench camera"}
+                    "bench service", "label"}
+TORCH_ONLY = {"evaluate", "export", "bench camera", "bench label"}
 
 
 def test_weights_default_and_backend_choices():
@@ -36,6 +36,7 @@ def test_weights_default_and_backend_choices():
     ["run", "--camera", "replay:{d}"],
     ["export", "--out", "{tmp}/m.onnx"],
     ["evaluate", "--dataset", "cornell", "--root", "{tmp}"],
+    ["label", "{tmp}"],
 ], ids=lambda a: " ".join(a[:2]))
 def test_missing_packaged_weights_is_a_clear_error(argv, tmp_path, tabletop_dir, monkeypatch,
                                                     capsys):

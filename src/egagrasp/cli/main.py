@@ -27,6 +27,7 @@ COMMANDS = [
     "egagrasp.cli.capture_cmd",
     "egagrasp.cli.calibrate_cmd",
     "egagrasp.cli.serve_cmd",
+    "egagrasp.cli.label_cmd",
     "egagrasp.cli.export_cmd",
     "egagrasp.cli.convert_cmd",
     "egagrasp.cli.sim_cmd",

@@ -1,0 +1,223 @@
+"""The labelling web app (FastAPI): the page and the JSON API over a :class:`LabelStore`.
+
+>>> app = create_app("frames/", predictor=load_predictor("ggcnn2-dr"), user="alice")
+>>> uvicorn.run(app, host="127.0.0.1", port=8765)          # what ``egagrasp label`` does
+
+Endpoints (frames are known by index only; no name or path comes from the client):
+
+* ``GET /`` → the page (``static/index.html``, no external resources).
+* ``GET /api/frames`` → ``{"frames": [{"index", "name", "labelled", "n_grasps"}], "labelled",
+  "total", "suggestions": bool, "user", "session"}`` (a token the page appends to image
+  addresses: cached while this server runs, never across a restart on another folder).
+* ``GET /api/frames/{i}`` → name, ``width``/``height``, saved ``grasps`` (with ``origin``),
+  ``rejected`` suggestions, ``user``/``time`` of the last change, progress.
+* ``GET /api/frames/{i}/rgb.png``, ``…/depth.png`` (colour-mapped, holes transparent).
+* ``GET /api/frames/{i}/suggestions`` → ``{"enabled", "suggestions": [{"rank", "x", "y",
+  "angle", "opening", "jaw"}], "error"?}`` (computed on first request, then cached).
+* ``PUT /api/frames/{i}/grasps`` body ``{"grasps": [{"x", "y", "angle", "opening", "jaw",
+  "origin", "from"?}], "rejected": [{…}]}`` → the frame as ``GET`` returns it.
+* ``DELETE /api/frames/{i}/grasps`` → back to "not labelled" (undo of a first change).
+
+Every 4xx leaves the files as they were: 404 unknown frame, 400 a body that is not JSON
+(``NaN``/``Infinity`` included), 413 a body over 1 MiB, 422 any other invalid content
+(see :func:`egagrasp.label.store.parse_put_body`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import getpass
+import os
+import secrets
+import threading
+import time
+from importlib import resources
+from typing import Any
+
+from egagrasp.errors import EgaGraspError, require
+from egagrasp.label.store import LIMITS, LabelStore, StoreError
+
+__all__ = ["ServerThread", "create_app", "default_user", "predictor_suggest"]
+
+#: what is read and dropped of a body that is too large before answering 413
+DRAIN_BYTES, DRAIN_S = 16 << 20, 2.0
+
+
+def default_user() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):  # no passwd entry (containers)
+        return os.environ.get("USER", "unknown")
+
+
+def predictor_suggest(predictor: Any, top_k: int = 5):
+    """``suggest(frame_files) -> grasps (K, 5)`` of a :class:`~egagrasp.engine.predict.
+    Predictor` (camera-aware models get the frame's intrinsics)."""
+    from egagrasp.engine.predict import camera_kwargs
+
+    def suggest(ff: Any) -> Any:
+        rgb, depth, intrinsics = ff.read()
+        return predictor.predict(rgb, depth, top_k=top_k,
+                                 **camera_kwargs(predictor, intrinsics)).grasps
+
+    return suggest
+
+
+def page_html() -> bytes:
+    return resources.files("egagrasp.label").joinpath("static/index.html").read_bytes()
+
+
+def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | None = None,
+               top_k: int = 5, suggestions_from: str | None = None) -> Any:
+    """The FastAPI app of the labelling tool over the frame folder ``folder`` (module doc).
+
+    Args:
+        folder: a frame folder (:mod:`egagrasp.data.frames`).
+        predictor: a :class:`~egagrasp.engine.predict.Predictor` for the suggestions, or None.
+        user: recorded in each sidecar (default: the login name).
+        top_k: suggestions per frame.
+        suggestions_from: what the sidecar names as the suggestions' source (weights).
+    """
+    fastapi = require("fastapi", "serve")
+    from fastapi.responses import JSONResponse, Response
+    from starlette.concurrency import run_in_threadpool
+    from starlette.requests import ClientDisconnect
+
+    store = LabelStore(folder, user or default_user(),
+                       None if predictor is None else predictor_suggest(predictor, top_k),
+                       suggestions_from)
+    app = fastapi.FastAPI(title="egagrasp label", version="1")
+    app.state.store = store
+    html = page_html()
+    max_body = LIMITS["max_body_bytes"]
+
+    @app.exception_handler(StoreError)
+    async def store_error(request: Any, exc: StoreError) -> Any:
+        return JSONResponse({"detail": str(exc)}, exc.status)
+
+    @app.exception_handler(EgaGraspError)
+    async def file_error(request: Any, exc: EgaGraspError) -> Any:
+        # a frame file that cannot be read: the page shows the message (it names the file)
+        return JSONResponse({"detail": str(exc)}, 500)
+
+    @app.get("/")
+    def page() -> Any:
+        return Response(html, media_type="text/html; charset=utf-8",
+                        headers={"Cache-Control": "no-cache"})
+
+    @app.get("/api/frames")
+    def frames() -> dict[str, Any]:
+        return {"frames": store.summary(), **store.progress(),
+                "suggestions": store.suggest is not None, "user": store.user,
+                "folder": str(store.folder), "session": session}
+
+    @app.get("/api/frames/{i}")
+    def frame(i: int) -> dict[str, Any]:
+        return store.info(i)
+
+    # the page asks for images as …/rgb.png?session=TOKEN: cached while this server runs,
+    # never mixed up with another folder's frame of the same index after a restart
+    session = secrets.token_hex(8)
+
+    def png(data: bytes) -> Any:
+        return Response(data, media_type="image/png",
+                        headers={"Cache-Control": "private, max-age=3600"})
+
+    @app.get("/api/frames/{i}/rgb.png")
+    def rgb(i: int) -> Any:
+        return png(store.rgb_png(i))
+
+    @app.get("/api/frames/{i}/depth.png")
+    def depth(i: int) -> Any:
+        return png(store.depth_png(i))
+
+    @app.get("/api/frames/{i}/suggestions")
+    def suggestions(i: int) -> dict[str, Any]:
+        return store.suggestions(i)
+
+    async def drain(request: Any) -> None:
+        """Read and drop what is left of a refused body (constant memory, bounded in bytes
+        and time), so the client reads the answer instead of a broken pipe."""
+        async def read() -> None:
+            n = 0
+            async for chunk in request.stream():
+                n += len(chunk)
+                if n > DRAIN_BYTES:
+                    break
+
+        try:
+            await asyncio.wait_for(read(), DRAIN_S)
+        except (TimeoutError, ClientDisconnect):
+            pass
+
+    async def put_grasps(i: int, request: Any) -> Any:
+        store.frame(i)  # 404 before the body is read
+        too_large = JSONResponse({"detail": f"request body exceeds the limit of {max_body} "
+                                  "bytes"}, 413)
+        length = request.headers.get("content-length")
+        if length is not None and (not length.isdigit() or int(length) > max_body):
+            await drain(request)
+            return too_large
+        chunks, size = [], 0
+        try:
+            async for chunk in request.stream():
+                size += len(chunk)
+                if size > max_body:  # chunked or longer than it said: stop keeping it
+                    await drain(request)
+                    return too_large
+                chunks.append(chunk)
+        except ClientDisconnect:
+            return JSONResponse({"detail": "the client disconnected"}, 400)
+        return await run_in_threadpool(store.save, i, b"".join(chunks))
+
+    put_grasps.__annotations__["request"] = fastapi.Request
+    app.add_api_route("/api/frames/{i}/grasps", put_grasps, methods=["PUT"],
+                      response_model=None)
+
+    @app.delete("/api/frames/{i}/grasps")
+    def delete_grasps(i: int) -> dict[str, Any]:
+        return store.clear(i)
+
+    return app
+
+
+class ServerThread:
+    """A uvicorn server for ``app`` in a daemon thread on ``host`` and a free port (or
+    ``port``): what the tests and ``egagrasp bench label`` run the page with.
+
+    >>> with ServerThread(app) as server:
+    ...     urllib.request.urlopen(server.url + "/api/frames")
+    """
+
+    def __init__(self, app: Any, host: str = "127.0.0.1", port: int = 0,
+                 start_timeout_s: float = 20.0) -> None:
+        import socket
+
+        uvicorn = require("uvicorn", "serve")
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.port = self.sock.getsockname()[1]
+        self.url = f"http://{host}:{self.port}"
+        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning",
+                                                    lifespan="off"))
+        self.thread = threading.Thread(target=self.server.run,
+                                       kwargs={"sockets": [self.sock]}, daemon=True)
+        self.thread.start()
+        t_end = time.monotonic() + start_timeout_s
+        while not self.server.started:
+            if time.monotonic() > t_end or not self.thread.is_alive():
+                self.close()
+                raise RuntimeError("the uvicorn server did not start")
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(10)
+        self.sock.close()
+
+    def __enter__(self) -> ServerThread:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

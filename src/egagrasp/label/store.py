@@ -1,0 +1,361 @@
+"""The labelling tool's store: a frame folder's grasps and sidecars, read and written, and
+every request body checked before anything is written.  No web imports (the app wraps it).
+
+A frame is known by its index in :func:`egagrasp.data.frames.find_frames` order (names never
+come from the client).  Saving a frame writes its whole grasp list atomically to
+``<prefix>_grasps.txt`` (Jacquard lines; an empty list writes an empty file: "looked at,
+nothing graspable") and then its sidecar ``<prefix>_labels.json``::
+
+    {"user": "alice", "time": "2026-01-31T12:00:00+00:00", "tool": "egagrasp label",
+     "suggestions_from": "ggcnn2-dr",
+     "grasps": [{"origin": "suggestion", "from": {"x": …, "y": …, "angle": …,
+                 "opening": …, "jaw": …}},              # one per line of _grasps.txt
+                {"origin": "drawn"}, {"origin": "adjusted", "from": {…}}],
+     "rejected": [{"x": …, "y": …, "angle": …, "opening": …, "jaw": …}]}
+
+``from`` is the suggestion a grasp came from (``adjusted``: it was moved afterwards).  Keys
+of the sidecar that other tools wrote are kept.  The grasp file is written first: when the
+two disagree (a crash between the two renames), the grasp file wins and the origins read as
+``unknown``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+from collections.abc import Callable
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from egagrasp.data.frames import FrameFiles, find_frames
+from egagrasp.errors import EgaGraspError
+from egagrasp.grasp import geometry
+
+__all__ = ["GRASP_KEYS", "LIMITS", "LabelStore", "StoreError", "grasp_dicts",
+           "parse_put_body"]
+
+GRASP_KEYS = ("x", "y", "angle", "opening", "jaw")
+ORIGINS = ("suggestion", "drawn", "adjusted")
+#: request limits: body bytes (413 above), grasps and rejected suggestions per frame (422)
+LIMITS = {"max_body_bytes": 1 << 20, "max_grasps": 500, "max_rejected": 500}
+#: a grasp centre may lie at most this share of the image side outside the image
+CENTRE_MARGIN = 0.25
+#: smallest opening and jaw (px): what the label file's two decimals keep apart from 0
+MIN_SIZE = 1.0
+OWN_SIDECAR_KEYS = ("user", "time", "tool", "suggestions_from", "grasps", "rejected")
+
+
+class StoreError(EgaGraspError, ValueError):
+    """A bad request or a missing frame; ``status`` is the HTTP status to answer with."""
+
+    def __init__(self, message: str, status: int = 422) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def grasp_dicts(grasps: np.ndarray) -> list[dict[str, float]]:
+    """Grasps (N, 5) → ``[{"x", "y", "angle", "opening", "jaw"}, …]`` (plain floats)."""
+    return [dict(zip(GRASP_KEYS, map(float, row), strict=True)) for row in
+            geometry.as_grasps(grasps)]
+
+
+def _reject_constant(name: str) -> Any:
+    raise StoreError(f"the body is not JSON: {name} is not a JSON number (RFC 8259)", 400)
+
+
+def loads_body(raw: bytes) -> Any:
+    """JSON of a request body; 400 for anything that is not strict JSON (NaN, Infinity)."""
+    if len(raw) > LIMITS["max_body_bytes"]:
+        raise StoreError(f"request body of {len(raw)} bytes exceeds the limit of "
+                         f"{LIMITS['max_body_bytes']} bytes", 413)
+    try:
+        return json.loads(raw, parse_constant=_reject_constant)
+    except StoreError:
+        raise
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise StoreError(f"the body is not JSON: {exc}", 400) from None
+
+
+def _number(d: dict[str, Any], key: str, where: str) -> float:
+    if key not in d:
+        raise StoreError(f"{where}.{key} is missing (a grasp is {{{', '.join(GRASP_KEYS)}}})")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise StoreError(f"{where}.{key} must be a number, got {type(v).__name__}")
+    try:
+        v = float(v)
+    except OverflowError:  # an integer beyond the float range
+        v = math.inf
+    if not math.isfinite(v):
+        raise StoreError(f"{where}.{key} must be finite, got {v}")
+    return v
+
+
+def _grasp(d: Any, where: str, shape: tuple[int, int], extra: tuple[str, ...] = ()
+           ) -> list[float]:
+    """One grasp object → [x, y, angle (wrapped), opening, jaw], checked against the image."""
+    if not isinstance(d, dict):
+        raise StoreError(f"{where} must be an object {{{', '.join(GRASP_KEYS)}}}, got "
+                         f"{type(d).__name__}")
+    unknown = sorted(set(d) - set(GRASP_KEYS) - set(extra))
+    if unknown:
+        raise StoreError(f"{where} has unknown key(s) {unknown}")
+    x, y, angle, opening, jaw = (_number(d, k, where) for k in GRASP_KEYS)
+    h, w = shape
+    diag = math.hypot(w, h)
+    if not (-CENTRE_MARGIN * w <= x <= (1 + CENTRE_MARGIN) * w
+            and -CENTRE_MARGIN * h <= y <= (1 + CENTRE_MARGIN) * h):
+        raise StoreError(f"{where}: centre ({x:g}, {y:g}) is far outside the {w}×{h} image")
+    for name, v in (("opening", opening), ("jaw", jaw)):
+        if not MIN_SIZE <= v <= 2 * diag:
+            raise StoreError(f"{where}.{name} = {v:g} px: must be in [{MIN_SIZE:g}, "
+                             f"{2 * diag:.0f}] (two image diagonals)")
+    if abs(angle) > 2 * math.pi:
+        raise StoreError(f"{where}.angle = {angle:g}: radians in [-2π, 2π] expected")
+    if not -math.pi / 2 <= angle < math.pi / 2:  # wrapped values are kept bit for bit
+        angle = float(geometry.wrap_angle(angle))
+    return [x, y, angle, opening, jaw]
+
+
+def _list(body: dict[str, Any], key: str, limit: int) -> list[Any]:
+    v = body.get(key, [])
+    if not isinstance(v, list):
+        raise StoreError(f"{key} must be a list, got {type(v).__name__}")
+    if len(v) > limit:
+        raise StoreError(f"{len(v)} {key}: at most {limit} per frame")
+    return v
+
+
+def parse_put_body(raw: bytes, shape: tuple[int, int]
+                   ) -> tuple[np.ndarray, list[dict[str, Any]], list[dict[str, float]]]:
+    """A ``PUT …/grasps`` body → (grasps (N, 5), their sidecar records, rejected).
+
+    Body: ``{"grasps": [{"x", "y", "angle", "opening", "jaw", "origin", "from"?}, …],
+    "rejected": [{"x", "y", "angle", "opening", "jaw"}, …]}`` (pixels of the frame's image
+    of ``shape`` (H, W), angle in rad).  Raises :class:`StoreError` (400: not JSON, 413: too
+    large, 422: anything else wrong); nothing is written by this function.
+    """
+    body = loads_body(raw)
+    if not isinstance(body, dict):
+        raise StoreError(f"the body must be a JSON object, got {type(body).__name__}")
+    unknown = sorted(set(body) - {"grasps", "rejected"})
+    if unknown:
+        raise StoreError(f"unknown field(s) {unknown}; expected grasps, rejected")
+    if "grasps" not in body:
+        raise StoreError("grasps is missing (send [] for a frame with nothing graspable)")
+    rows, records = [], []
+    for i, g in enumerate(_list(body, "grasps", LIMITS["max_grasps"])):
+        where = f"grasps[{i}]"
+        rows.append(_grasp(g, where, shape, ("origin", "from")))
+        origin = g.get("origin")
+        if origin not in ORIGINS:
+            raise StoreError(f"{where}.origin must be one of {', '.join(ORIGINS)}, got "
+                             f"{origin!r}")
+        record: dict[str, Any] = {"origin": origin}
+        if g.get("from") is not None:
+            src = _grasp(g["from"], f"{where}.from", shape)
+            record["from"] = dict(zip(GRASP_KEYS, src, strict=True))
+        records.append(record)
+    rejected = [dict(zip(GRASP_KEYS, _grasp(r, f"rejected[{i}]", shape), strict=True))
+                for i, r in enumerate(_list(body, "rejected", LIMITS["max_rejected"]))]
+    return np.array(rows, dtype=np.float64).reshape(-1, 5), records, rejected
+
+
+def _normalised(depth: np.ndarray) -> np.ndarray:
+    """Depth (m, NaN holes) → uint8, its 2nd..98th percentile stretched to 0..255."""
+    valid = np.isfinite(depth) & (depth > 0)
+    if not valid.any():
+        return np.zeros(depth.shape, np.uint8)
+    lo, hi = np.percentile(depth[valid], [2, 98])
+    scaled = (np.nan_to_num(depth, nan=hi) - lo) / max(hi - lo, 1e-6)
+    return (255 * np.clip(scaled, 0, 1)).astype(np.uint8)
+
+
+def _png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:  # pragma: no cover - OpenCV encodes any uint8 image
+        raise OSError("cannot encode a PNG")
+    return buf.tobytes()
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+class LabelStore:
+    """The frames of ``folder`` and their labels (module doc).
+
+    Args:
+        folder: a frame folder (:mod:`egagrasp.data.frames`).
+        user: who labels (recorded in each sidecar).
+        suggest: ``suggest(frame_files) -> grasps (K, 5)`` (image pixels, best first), or
+            None: no suggestions.  Called once per frame, lazily; the result is cached.
+        suggestions_from: what made the suggestions (e.g. the weights name), for the sidecar.
+    """
+
+    def __init__(self, folder: str | os.PathLike, user: str,
+                 suggest: Callable[[FrameFiles], np.ndarray] | None = None,
+                 suggestions_from: str | None = None) -> None:
+        self.folder = Path(folder)
+        self.frames = find_frames(self.folder)
+        if not self.frames:
+            raise StoreError(f"no frames in {self.folder}: expected <prefix>_RGB.png and/or "
+                             "<prefix>_depth.png files (see egagrasp.data.frames)", 404)
+        self.user = str(user)
+        self.suggest = suggest
+        self.suggestions_from = suggestions_from
+        self._lock = threading.Lock()  # one write at a time
+        self._suggest_lock = threading.Lock()  # one network run at a time
+        self._suggestions: dict[int, dict[str, Any]] = {}
+        self._shapes: dict[int, tuple[int, int]] = {}
+        self._counts: dict[int, int | None] = {}
+
+    # -------------------------------------------------------------------------- reading
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def frame(self, i: int) -> FrameFiles:
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(self.frames):
+            raise StoreError(f"no frame {i!r}: the folder has frames 0..{len(self.frames) - 1}",
+                             404)
+        return self.frames[i]
+
+    def name(self, i: int) -> str:
+        ff = self.frame(i)
+        rel = ff.folder.relative_to(self.folder) if ff.folder != self.folder else None
+        return ff.prefix if rel is None else f"{rel.as_posix()}/{ff.prefix}"
+
+    def shape(self, i: int) -> tuple[int, int]:
+        """(H, W) of frame ``i`` from its image header (cached)."""
+        if i not in self._shapes:
+            self._shapes[i] = tuple(int(v) for v in self.frame(i).shape())
+        return self._shapes[i]
+
+    def count(self, i: int) -> int | None:
+        """Saved grasps of frame ``i`` (None: not labelled), cached."""
+        if i not in self._counts:
+            ff = self.frame(i)
+            self._counts[i] = len(ff.read_grasps()) if ff.grasps.is_file() else None
+        return self._counts[i]
+
+    def labelled(self) -> int:
+        return sum(self.count(i) is not None for i in range(len(self.frames)))
+
+    def progress(self) -> dict[str, int]:
+        return {"labelled": self.labelled(), "total": len(self.frames)}
+
+    def summary(self) -> list[dict[str, Any]]:
+        """``[{"index", "name", "labelled", "n_grasps"}, …]`` of every frame."""
+        out = []
+        for i in range(len(self.frames)):
+            n = self.count(i)
+            out.append({"index": i, "name": self.name(i), "labelled": n is not None,
+                        "n_grasps": n or 0})
+        return out
+
+    def info(self, i: int) -> dict[str, Any]:
+        """Frame ``i``: name, size, saved grasps with their origins, rejected suggestions,
+        who labelled it and when."""
+        ff = self.frame(i)
+        h, w = self.shape(i)
+        labelled = ff.grasps.is_file()
+        grasps = grasp_dicts(ff.read_grasps()) if labelled else []
+        side = ff.read_sidecar()
+        records = side.get("grasps")
+        if not (isinstance(records, list) and len(records) == len(grasps)):
+            records = [{"origin": "unknown"}] * len(grasps)
+        for g, r in zip(grasps, records, strict=True):
+            r = r if isinstance(r, dict) else {}
+            g["origin"] = r.get("origin") if r.get("origin") in ORIGINS else "unknown"
+            if isinstance(r.get("from"), dict):
+                g["from"] = r["from"]
+        rejected = side.get("rejected")
+        rejected = [r for r in rejected if isinstance(r, dict)] if isinstance(
+            rejected, list) else []
+        self._counts[i] = len(grasps) if labelled else None
+        return {"index": i, "name": self.name(i), "width": w, "height": h,
+                "labelled": labelled, "grasps": grasps, "rejected": rejected,
+                "user": side.get("user"), "time": side.get("time"),
+                "has_rgb": ff.rgb is not None, "has_depth": ff.depth is not None,
+                "progress": self.progress()}
+
+    def suggestions(self, i: int) -> dict[str, Any]:
+        """The model's suggestions for frame ``i`` (computed once, then cached):
+        ``{"enabled", "suggestions": [{"rank", "x", "y", "angle", "opening", "jaw"}],
+        "error"?}``."""
+        self.frame(i)
+        if self.suggest is None:
+            return {"enabled": False, "suggestions": []}
+        if i in self._suggestions:
+            return self._suggestions[i]
+        with self._suggest_lock:
+            if i not in self._suggestions:  # another request may have computed it meanwhile
+                try:
+                    g = geometry.as_grasps(self.suggest(self.frames[i]))
+                    g = g[np.isfinite(g).all(axis=1)]
+                    out = {"enabled": True, "suggestions": [
+                        {"rank": r, **d} for r, d in enumerate(grasp_dicts(g))]}
+                except (EgaGraspError, ValueError, OSError) as exc:
+                    # a frame the model cannot run on (no depth, no intrinsics): say so
+                    out = {"enabled": True, "suggestions": [], "error": str(exc)}
+                self._suggestions[i] = out
+        return self._suggestions[i]
+
+    def rgb_png(self, i: int) -> bytes:
+        """Frame ``i``'s colour image as PNG (a grey rendering of the depth without one)."""
+        ff = self.frame(i)
+        if ff.rgb is not None:
+            return ff.rgb.read_bytes() if ff.rgb.suffix.lower() == ".png" else _png(
+                cv2.cvtColor(ff.read()[0], cv2.COLOR_RGB2BGR))
+        _, depth, _ = ff.read()
+        grey = 255 - _normalised(depth)
+        return _png(np.where(np.isfinite(depth), grey, 0).astype(np.uint8))
+
+    def depth_png(self, i: int) -> bytes:
+        """Frame ``i``'s depth colour-mapped (near = warm), holes transparent, as RGBA PNG;
+        404 without a depth file."""
+        ff = self.frame(i)
+        if ff.depth is None:
+            raise StoreError(f"frame {self.name(i)} has no depth file", 404)
+        _, depth, _ = ff.read()
+        bgr = cv2.applyColorMap(255 - _normalised(depth), cv2.COLORMAP_TURBO)
+        alpha = np.where(np.isfinite(depth), 255, 0).astype(np.uint8)
+        return _png(np.dstack([bgr, alpha]))
+
+    # -------------------------------------------------------------------------- writing
+
+    def save(self, i: int, raw: bytes) -> dict[str, Any]:
+        """Check the ``PUT`` body ``raw`` (see :func:`parse_put_body`) and, only when it is
+        valid, write the frame's grasps and sidecar; returns the new :meth:`info`."""
+        ff = self.frame(i)
+        grasps, records, rejected = parse_put_body(raw, self.shape(i))
+        with self._lock:
+            side = {k: v for k, v in ff.read_sidecar().items() if k not in OWN_SIDECAR_KEYS}
+            side.update({"user": self.user, "time": _now(), "tool": "egagrasp label",
+                         "suggestions_from": self.suggestions_from, "grasps": records,
+                         "rejected": rejected})
+            ff.write_grasps(grasps)  # the labels first: they win when the two disagree
+            ff.write_sidecar(side)
+            self._counts[i] = len(grasps)
+        return self.info(i)
+
+    def clear(self, i: int) -> dict[str, Any]:
+        """Back to "not labelled" (undo of a frame's first change): removes the grasp file
+        and this tool's sidecar keys (the sidecar goes when nothing else is left in it)."""
+        ff = self.frame(i)
+        with self._lock:
+            ff.grasps.unlink(missing_ok=True)
+            other = {k: v for k, v in ff.read_sidecar().items() if k not in OWN_SIDECAR_KEYS}
+            if other:
+                ff.write_sidecar(other)
+            else:
+                ff.sidecar.unlink(missing_ok=True)
+            self._counts[i] = None
+        return self.info(i)
