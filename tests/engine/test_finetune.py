@@ -38,6 +38,11 @@ def test_init_config_takes_the_checkpoints_model_and_preprocessing():
     assert cfg.model == "ggcnn2" and cfg.input_size == net.preprocessing.input_size
     prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
     assert prep == net.preprocessing
+    # the loss weights of the run that trained it, where left at their defaults
+    trained = net.meta["config"]
+    assert (cfg.loss_quality, cfg.loss_positive_weight) == (
+        trained["loss_quality"], trained["loss_positive_weight"]) != (1.0, 0.0)
+    assert init_config(TrainConfig(init="ggcnn2-dr", loss_quality=2.0)).loss_quality == 2.0
     with pytest.raises(ConfigError, match="init nope.pt"):
         init_config(TrainConfig(init="nope.pt"))
 
@@ -102,3 +107,23 @@ def test_train_init_cli_uses_few_shot_defaults(cornell_root, tmp_path, capsys):
     rc = cli_main(["train", "--dataset", "cornell", "--root", str(cornell_root), "--final",
                    "--out", str(tmp_path / "x")])
     assert rc == 2 and "--cross-validate" in capsys.readouterr().err
+
+
+def test_bench_finetune_trains_on_exactly_n_frames(tmp_path, tabletop_dir):
+    from egagrasp.bench.finetune import bench_finetune
+    from egagrasp.camera import CameraIntrinsics
+    from egagrasp.data.frames import write_frame
+    from egagrasp.engine.predict import read_frame
+
+    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
+                                 tabletop_dir / "camera.json")
+    k = CameraIntrinsics.from_dict(cam)
+    for i in range(4):
+        f = write_frame(tmp_path / "frames", rgb, depth, k)
+        f.write_grasps([[410.0 + i, 300.0, 1.0, 100.0, 30.0]])
+    row, md = bench_finetune(tmp_path / "frames", frames=3, epochs=2)
+    assert row["frames"] == 3 and row["epochs"] == 2
+    assert row["images_per_epoch"] == [3, 3]
+    assert "| 3 | 2 |" in md
+    with pytest.raises(Exception, match="4 labelled frame"):
+        bench_finetune(tmp_path / "frames", frames=5, epochs=1)

@@ -1,4 +1,4 @@
-"""``egagrasp bench models|data|train|inference|camera|service|startup``: measure and print; with
+"""``egagrasp bench models|data|train|inference|camera|service|startup|label``: measure and print; with
 ``--update-docs``, also record the table into docs/benchmarks.md."""
 
 from __future__ import annotations
@@ -69,6 +69,35 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cm.add_argument("--repeats", type=int, default=3)
     _common(cm)
     cm.set_defaults(func=_camera)
+
+    ft = bsub.add_parser("finetune", help="wall time of a few-shot fine-tune (train --init) "
+                         "on N frames of a folder dataset")
+    ft.add_argument("--root", required=True, help="folder dataset with ≥ N labelled frames")
+    ft.add_argument("--frames", type=int, default=30, help="frames to fine-tune on (30)")
+    ft.add_argument("--init", default="ggcnn2-dr",
+                    help="starting weights, as train --init (default ggcnn2-dr)")
+    ft.add_argument("--epochs", type=int, default=None,
+                    help="epochs (default: the few-shot default)")
+    ft.add_argument("--depth", default=None, help="folder depth: perfect | stereo")
+    _common(ft)
+    ft.set_defaults(func=_finetune)
+
+    lb = bsub.add_parser("label", help="labelling speed in a real headless browser: frames "
+                         "per minute with suggestions, human-paced and machine-only")
+    lb.add_argument("--frames-dir", default=None,
+                    help="frame folder to label a copy of (default: frames made from the "
+                    "samples' scenes/tabletop_rgbd)")
+    lb.add_argument("--samples", default=None,
+                    help="sample data folder (default $EGAGRASP_SAMPLES or ../shared/data)")
+    lb.add_argument("--frames", type=int, default=10, help="frames per pass (default 10)")
+    lb.add_argument("--think", type=float, default=1.5,
+                    help="human think time before each key or click, s (default 1.5); a "
+                    "second pass always runs with 0")
+    from egagrasp.cli.weights_options import add_weights_arguments as _label_weights
+
+    _label_weights(lb, backend=False)
+    _common(lb)
+    lb.set_defaults(func=_label)
 
     s = bsub.add_parser("startup", help="ms until `egagrasp --help` and every "
                         "`egagrasp SUB --help` exit (fresh interpreters)")
@@ -154,6 +183,16 @@ def _data(args) -> int:
     return _emit(args, "data", rows, "\n".join(lines))
 
 
+def _finetune(args) -> int:
+    from egagrasp.bench.finetune import bench_finetune
+
+    if args.frames < 1:
+        raise ValueError(f"--frames must be ≥ 1, got {args.frames}")
+    opts = {"depth": args.depth} if args.depth else {}
+    rows, md = bench_finetune(args.root, args.frames, args.init, args.epochs, opts)
+    return _emit(args, "finetune", rows, md)
+
+
 def _train(args) -> int:
     from egagrasp.bench.train import bench_train
 
@@ -216,3 +255,23 @@ def _service(args) -> int:
                              weights=args.weights, backend=args.backend,
                              serve_args=tuple(extra))
     return _emit(args, "service", rows, md)
+
+
+def _label(args) -> int:
+    import os
+    import sys
+
+    from egagrasp.bench.label import bench_label
+    from egagrasp.cli.run_cmd import load_predictor
+    from egagrasp.cli.weights_options import model_options
+
+    if not 1 <= args.frames <= 1000 or not 0 <= args.think <= 60:
+        raise ValueError(f"need 1 ≤ --frames ≤ 1000 and 0 ≤ --think ≤ 60, got {args.frames}, "
+                         f"{args.think}")
+    samples = args.samples or os.environ.get("EGAGRASP_SAMPLES") or str(
+        Path(__file__).resolve().parents[3].parent / "shared" / "data")
+    predictor = load_predictor(args.weights, args.model, model_options=model_options(args))
+    rows, md = bench_label(args.frames_dir, samples, n=args.frames, think_s=args.think,
+                           weights=str(args.weights), predictor=predictor,
+                           progress=lambda m: print(m, file=sys.stderr))
+    return _emit(args, "label", rows, md)

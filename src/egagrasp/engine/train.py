@@ -1122,7 +1122,8 @@ class _Trainer:
 def init_config(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` with the model, its options, the input size and the preprocessing of the
     checkpoint ``cfg.init`` (a path or packaged name), so a fine-tuned model runs exactly as
-    the one it started from; ConfigError when ``cfg`` asks for another architecture."""
+    the one it started from, and the loss weights of the run that trained it
+    (:data:`INHERITED_LOSS`, where ``cfg`` leaves them at their defaults)."""
     from egagrasp.models import checkpoint
     from egagrasp.models.hub import resolve
 
@@ -1135,8 +1136,18 @@ def init_config(cfg: TrainConfig) -> TrainConfig:
     model = ck["model"]
     prep = dict(ck["preprocessing"])
     input_size, crop = int(prep.pop("input_size")), prep.pop("crop", "center")
+    # the loss it was trained with, for the options left at their defaults: a model trained
+    # with weighted positives collapses towards "no grasp anywhere" under the plain mean
+    trained = (ck.get("meta") or {}).get("config") or {}
+    defaults = TrainConfig()
+    loss = {k: float(trained[k]) for k in INHERITED_LOSS
+            if k in trained and getattr(cfg, k) == getattr(defaults, k)}
     return cfg.replace(model=model["name"], model_options=dict(model.get("options") or {}),
-                       input_size=input_size, crop=crop, preprocessing=prep)
+                       input_size=input_size, crop=crop, preprocessing=prep, **loss)
+
+
+#: loss options a fine-tune takes from its starting run's config unless they are set
+INHERITED_LOSS = ("loss_quality", "loss_angle", "loss_width", "loss_positive_weight")
 
 
 def encoder_parameters(model: nn.Module) -> list[nn.Parameter]:
