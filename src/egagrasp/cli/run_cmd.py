@@ -76,6 +76,8 @@ def add_sim_cell_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sim-split", default="test", choices=["train", "test"],
                    help="object split of the simulated scenes (default test: objects no "
                         "packaged model was trained on)")
+    p.add_argument("--sim-materials", default="opaque",
+                   help="object materials drawn per object: opaque,transparent,specular")
     p.add_argument("--sim-tilt", type=float, default=0.0,
                    help="simulated camera tilt from looking straight down (degrees)")
     p.add_argument("--sim-fresh-scenes", action="store_true",
@@ -85,12 +87,13 @@ def add_sim_cell_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def open_sim_cell(args: Any) -> Any:
-    from egagrasp.cli.sim_cmd import _kinds
+    from egagrasp.cli.sim_cmd import _kinds, _materials
     from egagrasp.hardware.simulated import SimCell
 
     kinds = _kinds(args.sim_kinds) if args.sim_kinds else None
     return SimCell(layout=args.sim_layout, seed=args.seed, split=args.sim_split, kinds=kinds,
-                   fresh_scenes=args.sim_fresh_scenes, tilt_deg=args.sim_tilt)
+                   fresh_scenes=args.sim_fresh_scenes, tilt_deg=args.sim_tilt,
+                   materials=_materials(args.sim_materials))
 
 
 def load_predictor(weights: str, model: str | None = None, device: str = "cpu",
