@@ -52,16 +52,12 @@ def build_app(args: Any) -> Any:
 
 
 def run(args: Any) -> int:
-    from egagrasp.cli.serve_cmd import is_loopback
+    from egagrasp.cli.serve_cmd import check_bind
     from egagrasp.errors import require
 
     uvicorn = require("uvicorn", "serve")
     require("fastapi", "serve")
-    if not 0 < args.port < 65536:
-        raise ValueError(f"--port must be in 1..65535, got {args.port}")
-    if not is_loopback(args.host):
-        print(f"warning: binding to {args.host} exposes the labelling page (and writing to "
-              f"{args.dir}) beyond this machine and it has no authentication", file=sys.stderr)
+    check_bind(args.host, args.port, f"the labelling page (and writing to {args.dir})")
     app = build_app(args)
     store = app.state.store
     host = f"[{args.host}]" if ":" in args.host else args.host

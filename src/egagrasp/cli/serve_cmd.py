@@ -36,6 +36,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+def check_bind(host: str, port: int, exposes: str) -> None:
+    """``--port`` in range; a warning on stderr when ``--host`` is not a loopback address
+    (``exposes``: what becomes reachable, e.g. "the service")."""
+    if not 0 < port < 65536:
+        raise ValueError(f"--port must be in 1..65535, got {port}")
+    if not is_loopback(host):
+        print(f"warning: binding to {host} exposes {exposes} beyond this machine and it "
+              "has no authentication", file=sys.stderr)
+
+
 def is_loopback(host: str) -> bool:
     try:
         return ipaddress.ip_address(host).is_loopback
@@ -73,11 +83,7 @@ def run(args: Any) -> int:
 
     uvicorn = require("uvicorn", "serve")
     require("fastapi", "serve")
-    if not 0 < args.port < 65536:
-        raise ValueError(f"--port must be in 1..65535, got {args.port}")
-    if not is_loopback(args.host):
-        print(f"warning: binding to {args.host} exposes the service beyond this machine and "
-              "it has no authentication", file=sys.stderr)
+    check_bind(args.host, args.port, "the service")
     app = build_app(args)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, workers=1)
     return 0

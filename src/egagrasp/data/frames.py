@@ -40,8 +40,8 @@ from egagrasp.errors import DatasetError
 from egagrasp.fileio import atomic_write_bytes
 from egagrasp.grasp import geometry
 
-__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "find_frames", "next_prefix", "read_camera_json",
-           "write_frame"]
+__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "find_frames", "next_prefix", "read_camera_dict",
+           "read_camera_json", "write_frame"]
 
 RGB_SUFFIX = "_RGB.png"
 #: depth files a frame may have, in the order they are looked for
@@ -50,8 +50,9 @@ DEFAULT_DEPTH_SCALE = 0.001
 _PREFIX = re.compile(r"^frame_(\d+)$")
 
 
-def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float | None]:
-    """(intrinsics, depth_scale or None) of a camera JSON; DatasetError naming the file."""
+def read_camera_dict(path: str | os.PathLike) -> dict[str, Any]:
+    """A camera JSON (``fx, fy, cx, cy`` px; optional ``width, height, depth_scale``) → dict;
+    DatasetError naming the file when it cannot be read or lacks the intrinsics."""
     path = Path(path)
     try:
         data = json.loads(path.read_text())
@@ -60,16 +61,28 @@ def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float |
     except (OSError, ValueError) as exc:
         raise DatasetError(f"cannot read camera file {path}: {exc}") from exc
     if not isinstance(data, dict):
-        raise DatasetError(f"camera file {path} must hold a JSON object")
-    try:
-        intr = CameraIntrinsics.from_dict(data)
-    except (TypeError, ValueError) as exc:
-        raise DatasetError(f"camera file {path}: {exc}") from exc
+        raise DatasetError(f"camera file {path} must hold a JSON object, got "
+                           f"{type(data).__name__}")
+    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
+    if missing:
+        raise DatasetError(f"camera file {path} lacks intrinsics {missing} (needs fx, fy, cx, "
+                           "cy in pixels)")
     scale = data.get("depth_scale")
     if scale is not None and not (isinstance(scale, (int, float)) and not isinstance(
             scale, bool) and 0 < scale < 10):
         raise DatasetError(f"camera file {path}: depth_scale must be a positive number "
                            f"(metres per depth unit), got {scale!r}")
+    return data
+
+
+def read_camera_json(path: str | os.PathLike) -> tuple[CameraIntrinsics, float | None]:
+    """(intrinsics, depth_scale or None) of a camera JSON; DatasetError naming the file."""
+    data = read_camera_dict(path)
+    try:
+        intr = CameraIntrinsics.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise DatasetError(f"camera file {path}: {exc}") from exc
+    scale = data.get("depth_scale")
     return intr, (None if scale is None else float(scale))
 
 

@@ -20,7 +20,6 @@ or TensorRT runtime plugs in without touching the rest.  Such a backend must car
 from __future__ import annotations
 
 import inspect
-import json
 import os
 import time
 from collections.abc import Callable
@@ -473,25 +472,9 @@ def _read_depth_array(path: Path) -> np.ndarray:
 
 def read_camera(path: str | os.PathLike) -> dict[str, Any]:
     """Intrinsics JSON (``fx, fy, cx, cy``, optional ``width, height, depth_scale``) → dict."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"cannot read camera file {path}: no such file") from None
-    except (OSError, ValueError) as exc:
-        raise DatasetError(f"cannot read camera file {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise DatasetError(f"camera file {path} must hold a JSON object, got "
-                           f"{type(data).__name__}")
-    missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
-    if missing:
-        raise DatasetError(f"camera file {path} lacks intrinsics {missing} (needs fx, fy, cx, "
-                           "cy in pixels)")
-    scale = data.get("depth_scale")
-    if scale is not None and not (isinstance(scale, (int, float)) and scale > 0):
-        raise DatasetError(f"camera file {path}: depth_scale must be a positive number "
-                           f"(metres per depth unit), got {scale!r}")
-    return data
+    from egagrasp.data.frames import read_camera_dict
+
+    return read_camera_dict(path)
 
 
 def read_frame(rgb_path: str | os.PathLike | None, depth_path: str | os.PathLike | None,
