@@ -15,7 +15,7 @@ from egagrasp.cli.main import main as cli_main
 from egagrasp.data import open_dataset
 from egagrasp.engine.config import ConfigError, TrainConfig
 from egagrasp.engine.evaluate import evaluate
-from egagrasp.engine.finetune import cross_validate
+from egagrasp.engine.finetune import FEW_SHOT_DEFAULTS, cross_validate
 from egagrasp.engine.train import encoder_parameters, init_config, split_indices, train
 from egagrasp.models.registry import available
 from egagrasp.preprocessing import Preprocessing
@@ -102,7 +102,8 @@ def test_train_init_cli_uses_few_shot_defaults(cornell_root, tmp_path, capsys):
                               str(tmp_path / "r")])
     cfg = config_from_args(args)
     assert cfg.lr == 0.01  # given: kept
-    assert cfg.freeze_encoder_epochs == 10 and cfg.augment is True and cfg.split == "iw"
+    assert (cfg.epochs, cfg.freeze_encoder_epochs, cfg.augment, cfg.split) == (
+        FEW_SHOT_DEFAULTS["epochs"], FEW_SHOT_DEFAULTS["freeze_encoder_epochs"], True, "iw")
     assert cfg.model == "ggcnn2"
     rc = cli_main(["train", "--dataset", "cornell", "--root", str(cornell_root), "--final",
                    "--out", str(tmp_path / "x")])

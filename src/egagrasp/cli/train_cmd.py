@@ -58,9 +58,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g = p.add_argument_group("fine-tuning (docs/training.md: 10–50 frames of your own camera)")
     g.add_argument("--init", metavar="WEIGHTS",
                    help="start from these weights (a checkpoint or a packaged name such as "
-                        "ggcnn2-dr) with their model and preprocessing; options not given "
-                        "take the few-shot defaults (lr 3e-4, augment, encoder frozen for 10 "
-                        "epochs, 60 epochs, cosine, image-wise split, no validation split)")
+                        "ggcnn2-dr) with their model, preprocessing and loss weights; "
+                        "options not given take the few-shot defaults (lr 1e-4, 30 epochs, "
+                        "cosine, augment, image-wise split, no validation split)")
     g.add_argument("--freeze-encoder-epochs", type=int, metavar="N",
                    help="keep the encoder (the layers before the first upsampling) fixed for "
                         "the first N epochs")

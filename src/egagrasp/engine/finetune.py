@@ -23,10 +23,12 @@ from .config import ConfigError, TrainConfig
 __all__ = ["FEW_SHOT_DEFAULTS", "cross_validate", "few_shot_config"]
 
 #: what ``train --init`` changes when the options are not given (docs/training.md):
-#: a lower learning rate than from scratch, augmentation on, the encoder frozen for the
-#: first epochs, no validation split (too few frames: the last epoch is kept)
-FEW_SHOT_DEFAULTS: dict[str, Any] = {"lr": 3e-4, "augment": True, "freeze_encoder_epochs": 10,
-                                     "val_fraction": 0.0, "epochs": 60, "scheduler": "cosine",
+#: a learning rate 10× below the default's training, augmentation on, an image-wise split
+#: and no validation split (too few frames: the last epoch is kept).  Chosen on simulated
+#: validation frames (docs/model-card.md): 1e-4 for 30 epochs beat 3e-4 for 60 with the
+#: encoder frozen for the first 10, on both sets; freezing stays an option
+FEW_SHOT_DEFAULTS: dict[str, Any] = {"lr": 1e-4, "augment": True, "freeze_encoder_epochs": 0,
+                                     "val_fraction": 0.0, "epochs": 30, "scheduler": "cosine",
                                      "split": "iw"}
 
 
