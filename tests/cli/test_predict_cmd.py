@@ -94,3 +94,21 @@ def test_predict_reports_the_backend_that_ran_an_onnx_file(capsys, tabletop_dir,
     assert out["backend"] == "onnxruntime"
     text = _predict(capsys, tabletop_dir, onnx)
     assert "ms network (onnxruntime)" in text and "(torch)" not in text
+
+
+def test_metric_workspace_box_keeps_grasps_inside_it(capsys, tabletop_dir):
+    # the left half of the camera's view, in metres: every grasp's p_camera x is ≤ 0
+    out = json.loads(_predict(capsys, tabletop_dir, "ggcnn2-dr", "--json", "--workspace",
+                              "m:-1,-1,0,1"))
+    assert out["grasps"] and all(g["p_camera"][0] <= 0.01 for g in out["grasps"])
+    from egagrasp.cli.predict_cmd import workspace_mask
+
+    d = np.full((4, 6), 2.0)
+    cam = {"fx": 2.0, "fy": 2.0, "cx": 2.5, "cy": 1.5}
+    # x = (u - 2.5)·2/2: u = 0..5 → -2.5..2.5 m; the box 0..1.6 keeps u = 3, 4
+    m = workspace_mask("m:0,-9,1.6,9", (4, 6), d, cam)
+    assert m[:, 3].all() and m[:, 4].all() and not m[:, [0, 1, 2, 5]].any()
+    with pytest.raises(ValueError, match="needs --depth and --camera"):
+        workspace_mask("m:0,0,1,1", (4, 6))
+    with pytest.raises(ValueError, match="no pixel"):
+        workspace_mask("m:50,50,60,60", (4, 6), d, cam)

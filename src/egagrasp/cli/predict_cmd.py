@@ -59,9 +59,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", help="camera.json: fx, fy, cx, cy (px), optional width, height, "
                    "depth_scale")
     add_weights_arguments(p)
-    p.add_argument("--workspace", default=None, metavar="BOX|MASK",
-                   help="search only here: a pixel box x0,y0,x1,y1 of the image or a mask "
-                        "image (non-zero = allowed); default the whole frame")
+    p.add_argument("--workspace", default=None, metavar="BOX|m:BOX|MASK",
+                   help="search only here: a pixel box x0,y0,x1,y1 of the image, a box in "
+                        "metres m:x0,y0,x1,y1 (camera frame: x right, y down, at the "
+                        "measured depth; needs --depth and --camera) or a mask image "
+                        "(non-zero = allowed); default the whole frame")
+
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--top-k", type=int, default=5, help="ranked grasps to report (default 5)")
     p.add_argument("--threshold", type=float, default=None,
@@ -72,11 +75,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def workspace_mask(spec: str | None, shape: tuple[int, int]) -> Any:
-    """``--workspace``: a pixel box ``x0,y0,x1,y1`` or a mask image → H×W bool (None = all)."""
+def workspace_mask(spec: str | None, shape: tuple[int, int], depth: Any = None,
+                   camera: dict | None = None) -> Any:
+    """``--workspace``: a pixel box ``x0,y0,x1,y1``, a metric box ``m:x0,y0,x1,y1`` (camera
+    frame, metres: the pixels whose deprojected point lies in it) or a mask image → H×W bool
+    (None = all)."""
     if spec is None:
         return None
     import numpy as np
+
+    if spec.startswith("m:"):
+        try:
+            x0, y0, x1, y1 = (float(v) for v in spec[2:].split(","))
+        except ValueError:
+            raise ValueError(f"--workspace {spec!r}: a metric box is m:x0,y0,x1,y1 (metres)") \
+                from None
+        if not (x1 > x0 and y1 > y0) or not np.isfinite([x0, y0, x1, y1]).all():
+            raise ValueError(f"--workspace {spec!r}: need x1 > x0 and y1 > y0")
+        if depth is None or camera is None:
+            raise ValueError("--workspace m:… needs --depth and --camera (the pixels' 3-D "
+                             "points)")
+        h, w = shape
+        v, u = np.mgrid[0:h, 0:w]
+        z = np.asarray(depth, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            x = (u - float(camera["cx"])) * z / float(camera["fx"])
+            y = (v - float(camera["cy"])) * z / float(camera["fy"])
+            mask = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        if not mask.any():
+            raise ValueError(f"--workspace {spec}: no pixel of the frame lies in that box")
+        return mask
 
     parts = spec.split(",")
     if len(parts) == 4:
@@ -156,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
     predictor.warmup()  # so the printed network time is that of a warm network
     shape = (rgb if rgb is not None else depth).shape[:2]
     pred, out = predict_frame(predictor, rgb, depth, camera, args.top_k,
-                              workspace_mask(args.workspace, shape))
+                              workspace_mask(args.workspace, shape, depth, camera))
     backend = backend_name(predictor)
     if args.out:
         from egagrasp import viz
