@@ -4,7 +4,8 @@
 # finished run is left alone), so rerunning this script after an interruption continues where
 # it stopped.  Each step takes ≤ ~2 h on the project's 2-core CPU.
 # Usage: bash scripts/model-card-dr.sh [WORKDIR] [STEP...]
-#   steps: generate (train objects), generate-test (test objects), train (the two depth-only
+#   steps: generate (train objects), generate-everyday (the everyday objects' train split,
+#   for ggcnn2-dr-ev), generate-test (test objects), train (the two depth-only
 #   EGA-Net-S candidates side by side), train-rgbd (the RGB-D candidate with colour dropout),
 #   train-baselines (GG-CNN2, GR-ConvNet-16, the same way as the shipped one), or the name
 #   of one config in configs/ to train just that run
@@ -33,6 +34,14 @@ for step in $STEPS; do
       gen train/iso 700 isolated train 11
       gen train/clutter 150 clutter train 12
       gen train/nonclutter 100 nonclutter train 13
+      ;;
+    generate-everyday)  # the everyday objects (bottles, mugs, fruit, tools…), train split
+      egagrasp sim generate --domain random --kinds everyday --objects train --layout isolated \
+        --scenes 200 --seed 21 --out "$WORK/data/train/everyday-iso" --workers 2 --no-progress \
+        --json >> "$WORK/generate.log" 2>&1
+      egagrasp sim generate --domain random --kinds everyday --objects train --layout clutter \
+        --scenes 50 --seed 22 --out "$WORK/data/train/everyday-clutter" --workers 2 \
+        --no-progress --json >> "$WORK/generate.log" 2>&1
       ;;
     generate-test)  # the simulated object-wise test set (test objects only)
       gen test-iso 100 isolated test 14

@@ -3,7 +3,8 @@
 #   1. collect: `egagrasp run --camera sim --robot sim` on everyday objects the packaged
 #      default was never trained on (their test split), saving every attempt;
 #   2. convert: `egagrasp data from-runs` (successes → labels, failures → negative evidence);
-#   3. train:   `egagrasp train --init ggcnn2-dr` on those frames (partial labels);
+#   3. train:   `egagrasp train --init ggcnn2-dr` on those frames (partial labels; the settings
+#               of docs/training.md's "after one round": lr 3e-4, 20 epochs, encoder frozen 10);
 #   4. measure: the success rate on held-out scenes of the same objects (another seed, a
 #      fresh scene per attempt), before (ggcnn2-dr) and after (the fine-tuned weights).
 # Every step skips what is done, so rerunning continues.  Usage:
@@ -28,7 +29,8 @@ if [ ! -f "$WORK/train/results.json" ]; then
     egagrasp train --resume "$WORK/train" --no-progress >> "$WORK/train.log" 2>&1
   else
     egagrasp train --dataset folder --root "$WORK/frames" --init ggcnn2-dr --folds 1 \
-      --epochs 20 --out "$WORK/train" --no-progress --no-tensorboard >> "$WORK/train.log" 2>&1
+      --epochs 20 --lr 3e-4 --freeze-encoder-epochs 10 --out "$WORK/train" --no-progress \
+      --no-tensorboard >> "$WORK/train.log" 2>&1
   fi
 fi
 for w in before after; do
