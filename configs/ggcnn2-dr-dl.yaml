@@ -9,7 +9,7 @@ val_fraction: 0.1
 input_size: 112
 augment: true
 model: ggcnn2
-model_options: {upsample: bilinear}  # the layout ggcnn2-dr was trained with (the default is now transpose)
+model_options: {upsample: bilinear}  # the layout ggcnn2-dr was trained with, written out
 preprocessing: {view: topdown, depth_norm: height, channels: d, width_scale: 64.0,
                 resolution: 0.0025, ground: local}
 epochs: 20
