@@ -116,7 +116,7 @@ class FolderDataset(ImageGraspDataset):
                 mask=mask if mask.is_file() else None, shape=None if shape == (0, 0) else shape,
                 depth_scale=depth_scale, negatives=negatives if n_neg else None,
                 failed=failed if failed.is_file() else None,
-                partial=_partial(label.with_name(f"{prefix}_labels.json"))))
+                partial=_partial(label, prefix)))
         super().__init__(items, prep, augment=augment, cache_dir=cache_dir, cache=cache,
                          seed=seed, roots=(root,), skipped=skipped, options={"depth": depth})
 
@@ -138,15 +138,9 @@ def _depth_scale(label: Path, prefix: str) -> float:
     return DEFAULT_DEPTH_SCALE
 
 
-def _partial(sidecar: Path) -> bool:
+def _partial(label: Path, prefix: str) -> bool:
     """Whether a frame's sidecar says its labels are partial (``"labels": "partial"``: a
     robot's attempts, :func:`egagrasp.data.runs.from_runs`)."""
-    if not sidecar.is_file():
-        return False
-    import json
+    from egagrasp.data.frames import FrameFiles
 
-    try:
-        data = json.loads(sidecar.read_text())
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and data.get("labels") == "partial"
+    return FrameFiles(label.parent, prefix).read_sidecar().get("labels") == "partial"

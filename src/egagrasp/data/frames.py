@@ -216,10 +216,11 @@ def next_prefix(folder: str | os.PathLike) -> str:
     return f"frame_{n + 1:06d}"
 
 
-def _png(img: np.ndarray, path: Path) -> bytes:
+def encode_png(img: np.ndarray, path: str | os.PathLike = "image") -> bytes:
+    """PNG bytes of an image (OpenCV channel order), for atomic writes."""
     ok, buf = cv2.imencode(".png", img)
-    if not ok:
-        raise OSError(f"cannot encode {path}")
+    if not ok:  # pragma: no cover - OpenCV failure
+        raise OSError(f"cannot encode {path} as PNG")
     return buf.tobytes()
 
 
@@ -256,7 +257,7 @@ def write_frame(folder: str | os.PathLike, rgb: np.ndarray | None, depth: np.nda
     if rgb is not None:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"rgb must be H×W×3 uint8, got {rgb.shape} {rgb.dtype}")
-        atomic_write_bytes(ff._p(RGB_SUFFIX), _png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+        atomic_write_bytes(ff._p(RGB_SUFFIX), encode_png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                                                    ff._p(RGB_SUFFIX)))
     if depth is not None:
         d = np.asarray(depth, dtype=np.float64)
@@ -265,6 +266,6 @@ def write_frame(folder: str | os.PathLike, rgb: np.ndarray | None, depth: np.nda
         with np.errstate(invalid="ignore"):
             units = np.where(np.isfinite(d) & (d > 0), np.round(d / depth_scale), 0)
         units[units > 65535] = 0
-        atomic_write_bytes(ff._p("_depth.png"), _png(units.astype(np.uint16),
+        atomic_write_bytes(ff._p("_depth.png"), encode_png(units.astype(np.uint16),
                                                      ff._p("_depth.png")))
     return ff

@@ -33,6 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from egagrasp.data.frames import encode_png
 from egagrasp.fileio import atomic_write_bytes
 from egagrasp.grasp import geometry
 
@@ -89,11 +90,7 @@ def is_done(root, plan) -> bool:
 _atomic_bytes = atomic_write_bytes
 
 
-def _png(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", image)
-    if not ok:  # pragma: no cover - OpenCV failure
-        raise RuntimeError("PNG encoding failed")
-    return buf.tobytes()
+_png = encode_png
 
 
 # --------------------------------------------------------------------------- one scene
