@@ -8,15 +8,17 @@
 #   (same camera, fresh scenes of the same objects, another seed) before and after.
 # Every step skips what is done.  Usage: bash scripts/fewshot-sim.sh [WORKDIR] [TRIALS]
 #   MATERIALS=transparent,specular SEED=500 bash scripts/fewshot-sim.sh WORK  (glass and metal)
+#   KINDS=bowl,mug SEED=900 bash scripts/fewshot-sim.sh WORK  (only bowls and mugs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=$(realpath -m "${1:-runs/fewshot-sim}")
 T=${2:-150}
 MATERIALS=${MATERIALS:-opaque}
+KINDS=${KINDS:-everyday}
 SEED=${SEED:-300}
 mkdir -p "$WORK"
 egagrasp sim generate --out "$WORK/all" --scenes 80 --layout nonclutter --objects test \
-  --kinds everyday --materials "$MATERIALS" --seed "$SEED" --tilt 30 --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
+  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --tilt 30 --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
 split() {  # name first last
   if [ ! -d "$WORK/$1" ]; then
     mkdir -p "$WORK/$1.tmp"
@@ -43,7 +45,7 @@ for n in 10 30; do
   echo "fine-tune on $n frames: $(cat "$WORK/ft$n.seconds") s wall"
   ev "$WORK/ft$n/best.pt" ft$n
 done
-SIM=(--camera sim --robot sim --sim-kinds everyday --sim-layout nonclutter --sim-tilt 30
+SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-layout nonclutter --sim-tilt 30
      --sim-materials "$MATERIALS"
      --sim-fresh-scenes --seed 400 --attempts "$T" --no-save-frames)
 for w in default ft10; do

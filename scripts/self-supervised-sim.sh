@@ -9,16 +9,23 @@
 #      fresh scene per attempt), before (ggcnn2-dr) and after (the fine-tuned weights).
 # Every step skips what is done, so rerunning continues.  Usage:
 #   bash scripts/self-supervised-sim.sh [WORKDIR] [COLLECT_ATTEMPTS] [TEST_ATTEMPTS]
+# Environment: KINDS (object kinds, default everyday), TILT (camera tilt °, default 0),
+#   EXPLORE (the collection's --explore probability, default 0).
+#   KINDS=bowl,mug TILT=30 EXPLORE=0.3 bash scripts/self-supervised-sim.sh WORK 600 200
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=$(realpath -m "${1:-runs/self-supervised}")
 N=${2:-300}
 T=${3:-200}
-SIM=(--camera sim --robot sim --sim-kinds everyday --sim-layout nonclutter --sim-fresh-scenes)
+KINDS=${KINDS:-everyday}
+TILT=${TILT:-0}
+EXPLORE=${EXPLORE:-0}
+SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-tilt "$TILT" --sim-layout nonclutter
+     --sim-fresh-scenes)
 mkdir -p "$WORK"
 if [ ! -f "$WORK/collect/summary.json" ]; then
   rm -rf "$WORK/collect"
-  egagrasp run "${SIM[@]}" --seed 100 --attempts "$N" --run-dir "$WORK/collect" \
+  egagrasp run "${SIM[@]}" --seed 100 --attempts "$N" --explore "$EXPLORE" --run-dir "$WORK/collect" \
     > "$WORK/collect.log" 2>&1
 fi
 if [ ! -f "$WORK/frames/camera.json" ]; then

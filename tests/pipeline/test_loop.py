@@ -159,3 +159,37 @@ def test_ctrl_c_stops_the_robot_and_keeps_the_log(tmp_path, tabletop, height_pre
     with pytest.raises(KeyboardInterrupt):
         loop.run(2)
     assert robot.stopped and (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_exploration_tries_lower_ranked_grasps_reproducibly(tmp_path, tabletop, height_predictor,
+                                                           table_calibration):
+    """``explore=1``: every attempt takes the grasps in a random order, so the chosen one is
+    not always the best; the same seed chooses the same ranks, and ``explore=0`` always takes
+    the first grasp that passes (here every grasp passes)."""
+    def chosen(sub, **cfg):
+        robot = FeedbackRobot(0.03, limits=LIMITS, home=HOME)
+        loop = make_loop(tmp_path / sub, tabletop, height_predictor, table_calibration,
+                         robot, **cfg)
+        loop.run(12)
+        rows = read_rows(tmp_path / sub / "run")
+        assert all(r["plan"]["n_grasps"] > 1 for r in rows)
+        return [r["chosen"] for r in rows], [r.get("explored", False) for r in rows]
+
+    greedy, flags = chosen("g")
+    assert greedy == [0] * 12 and not any(flags)
+    a, flags_a = chosen("a", explore=1.0, explore_seed=3)
+    b, _ = chosen("b", explore=1.0, explore_seed=3)
+    c, _ = chosen("c", explore=1.0, explore_seed=4)
+    assert all(flags_a) and a == b and a != c
+    assert sum(i > 0 for i in a) >= 6  # uniform over ≥ 2 ranks: P(≤ 5 of 12 non-best) < 0.2
+    half, flags_h = chosen("h", explore=0.5, explore_seed=1)
+    assert 0 < sum(flags_h) < 12
+    assert all(i == 0 for i, f in zip(half, flags_h) if not f)
+
+
+@pytest.mark.parametrize("cfg, word", [({"explore": 1.5}, "explore"),
+                                       ({"explore": float("nan")}, "explore"),
+                                       ({"explore_seed": 0.5}, "explore_seed")])
+def test_bad_exploration_options_are_refused(cfg, word):
+    with pytest.raises(ValueError, match=word):
+        LoopConfig(**cfg)

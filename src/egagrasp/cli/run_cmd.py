@@ -39,6 +39,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="cell JSON: {safety: {...}, loop: {home, place, ...}, ur: {...}}")
     p.add_argument("--attempts", type=int, default=1, help="grasp attempts (default 1)")
     p.add_argument("--top-k", type=int, default=5, help="ranked grasps per frame")
+    p.add_argument("--explore", type=float, default=None, metavar="P",
+                   help="collect training data with exploration: each attempt tries the "
+                        "top-k grasps in a random order with probability P (default 0; "
+                        "seeded by --seed)")
     p.add_argument("--threshold", type=float, default=None,
                    help="minimum grasp quality of a peak (default: post-processing's 0.2)")
     p.add_argument("--approach", default="auto", choices=["auto", "vertical", "camera"],
@@ -213,6 +217,9 @@ def run(args: Any) -> int:
     loop_cfg = dict(cell_cfg.get("loop", {}))
     if args.no_save_frames:
         loop_cfg["save_frames"] = False
+    if getattr(args, "explore", None) is not None:
+        loop_cfg["explore"] = args.explore
+        loop_cfg.setdefault("explore_seed", args.seed)
     cam_kind = args.camera.partition(":")[0]
     robot_kind = args.robot.partition(":")[0]
     calibration = load_calibration(args.calibration) if args.calibration else None

@@ -106,6 +106,7 @@ LOOP_RANGES: dict[str, tuple[float, float, str]] = {
     "min_held_width_m": (0.0, 0.05, "m"),
     "table_tolerance_m": (0.0, 0.05, "m"),
     "tcp_yaw_offset_deg": (-360.0, 360.0, "°"),
+    "explore": (0.0, 1.0, ""),
 }
 
 
@@ -134,6 +135,11 @@ class LoopConfig:
             of joint moves (None = the robot's defaults; both capped by the limits).
         stop_on_error: stop the run at a robot error (recommended on hardware).
         save_frames: write the npz/jpg artefacts of every attempt.
+        explore: the probability that an attempt tries the planner's ranked grasps in a
+            random order instead of best first (ε-greedy exploration for collecting the
+            robot's own training data: the attempts then also test grasps the model ranks
+            lower, so their outcomes teach it more than confirming its favourite).  0 = off.
+        explore_seed: seed of that choice (a resumed run continues with another stream).
     """
 
     approach_m: float = 0.10
@@ -149,6 +155,8 @@ class LoopConfig:
     joint_speed: float | None = None
     stop_on_error: bool = True
     save_frames: bool = True
+    explore: float = 0.0
+    explore_seed: int = 0
 
     def __post_init__(self) -> None:
         for name, (low, high, unit) in LOOP_RANGES.items():
@@ -159,6 +167,10 @@ class LoopConfig:
         for name in ("stop_on_error", "save_frames"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if isinstance(self.explore_seed, bool) or not isinstance(self.explore_seed,
+                                                                  (int, np.integer)):
+            raise ValueError(f"explore_seed must be an integer, got {self.explore_seed!r}")
+        self.explore_seed = int(self.explore_seed)
         for name in ("home", "place"):
             if getattr(self, name) is not None:
                 setattr(self, name, parse_pose(getattr(self, name), name))
@@ -388,6 +400,7 @@ class GraspLoop:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         # a run folder can be resumed: numbering and the summary continue over its rows
         self.rows: list[dict[str, Any]] = read_rows(self.run_dir)
+        self._explore_rng = np.random.default_rng([self.config.explore_seed, len(self.rows)])
         self._home = self.config.home
         if robot is not None and self._home is None:
             self._home = robot.current_pose()
@@ -463,7 +476,12 @@ class GraspLoop:
             row["plan"] = {"n_grasps": len(plan.grasps), "dropped": plan.dropped,
                            "ms": round(plan.ms, 1)}
             row["grasps"] = [g.to_dict() for g in plan.grasps]
-            chosen, poses, refusals = self._choose(plan)
+            # drawn every attempt, so the stream does not depend on what was planned
+            explore = bool(self._explore_rng.random() < self.config.explore)
+            order = list(self._explore_rng.permutation(len(plan.grasps))) if explore else None
+            if explore:
+                row["explored"] = True
+            chosen, poses, refusals = self._choose(plan, order)
             row["refused"] = refusals
             if self.config.save_frames:
                 row.update(save_artefacts(self.run_dir, index, frame, plan, chosen))
@@ -497,14 +515,18 @@ class GraspLoop:
 
     # ---------------------------------------------------------------------- helpers
 
-    def _choose(self, plan: Plan) -> tuple[int | None, dict[str, np.ndarray], list[str]]:
-        """The first grasp whose TCP poses and width pass the safety checks."""
+    def _choose(self, plan: Plan, order: Sequence[int] | None = None
+                ) -> tuple[int | None, dict[str, np.ndarray], list[str]]:
+        """The first grasp (best first, or in ``order``) whose TCP poses and width pass the
+        safety checks."""
         if self.robot is None:
             return None, {}, []
         limits = self.robot.limits
         current = self.robot.current_pose()
         refusals = []
-        for i, g in enumerate(plan.grasps):
+        for i in (range(len(plan.grasps)) if order is None else order):
+            i = int(i)
+            g = plan.grasps[i]
             try:
                 # every number of the grasp first: a NaN or negative width, a broken
                 # rotation never gets as far as a pose, a gripper command or a motion
