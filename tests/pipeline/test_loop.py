@@ -184,7 +184,7 @@ def test_exploration_tries_lower_ranked_grasps_reproducibly(tmp_path, tabletop, 
     assert sum(i > 0 for i in a) >= 6  # uniform over ≥ 2 ranks: P(≤ 5 of 12 non-best) < 0.2
     half, flags_h = chosen("h", explore=0.5, explore_seed=1)
     assert 0 < sum(flags_h) < 12
-    assert all(i == 0 for i, f in zip(half, flags_h) if not f)
+    assert all(i == 0 for i, f in zip(half, flags_h, strict=True) if not f)
 
 
 @pytest.mark.parametrize("cfg, word", [({"explore": 1.5}, "explore"),
