@@ -54,6 +54,11 @@ def test_catalogue_and_split():
         object_spec("bottle_200")
     with pytest.raises(ValueError, match="unknown object kinds"):
         object_names("train", ("bottle", "vase"))
+    # two test meshes cannot fill a four-object scene: said, not a numpy sampling error
+    with pytest.raises(ValueError, match=r"test split of kinds mesh has 2 object\(s\).*takes 4"):
+        plan_scene(0, layout="nonclutter", split="test", kinds=("mesh",))
+    assert len(plan_scene(0, layout="nonclutter", split="test", kinds=("mesh",),
+                          n_objects=2).objects) == 2
 
 
 def test_procedural_sizes_masses_and_determinism():

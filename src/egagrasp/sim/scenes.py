@@ -240,6 +240,10 @@ def plan_scene(index: int, seed: int = 0, layout: str = "isolated", split: str =
         n_objects = {"isolated": 1, "nonclutter": 4, "clutter": 5}[layout]
     if layout == "isolated":
         n_objects = 1
+    if n_objects > len(names):
+        raise ValueError(f"the {split} split of kinds {','.join(kinds)} has {len(names)} "
+                         f"object(s) but a {layout} scene takes {n_objects}: ask for at most "
+                         f"{len(names)} objects per scene (n_objects, --n-objects) or add kinds")
     chosen = [names[i] for i in rng.choice(len(names), size=n_objects, replace=False)]
     mats = [materials[i] for i in rng.integers(len(materials), size=n_objects)]
     shade = rng.uniform(0.55, 0.9)
