@@ -86,20 +86,6 @@ def test_targets_of_robot_labels_are_local(tmp_path):
     assert neg[r, c] == 1 and known[r, c] == 1
     assert known[0, 0] == 0 and known[-1, -1] == 0  # far from the attempt: unknown
     assert 0 < known.mean() < 0.5
-    assert s["geom"].sum() == 0  # a failure says nothing about openings or angles
-
-
-def test_a_robot_labelled_success_knows_its_geometry_on_its_positives_only(tmp_path):
-    rows = [{"attempt": 0, "outcome": "success", "frame": "attempt_000.npz",
-             "grasp": _g(48.0, 40.0, 0.0, 20.0)}]
-    with pytest.warns(RunDataWarning):  # the helper's run also holds one unreadable row
-        from_runs([_run(tmp_path, rows)], tmp_path / "out")
-    ds = FolderDataset(tmp_path / "out", Preprocessing(input_size=64, channels="d"),
-                       cache=False)
-    s = ds.sample(0)
-    q, geom, known = s["quality"][0].numpy(), s["geom"][0].numpy(), s["known"][0].numpy()
-    assert q.sum() > 0 and np.array_equal(geom, (q > 0).astype(np.float32))
-    assert known.sum() > geom.sum()  # the rest of the tried grasp's disk: quality only
 
 
 def test_grasp_record_must_be_a_grasp():

@@ -99,29 +99,6 @@ def test_known_map_limits_every_term_to_known_pixels_worked_by_hand():
          + 5 * _smooth_l1(0.4)}, rel=1e-6)
 
 
-def test_geom_map_limits_angle_and_width_to_where_they_are_known_worked_by_hand():
-    # both pixels known; only pixel 1 is a positive of a partial label (geom 1): the quality
-    # term is the mean over both pixels, angle and width come from pixel 1 alone — pixel 0's
-    # drawn width target 0 is not taught (it would pull the openings towards 0)
-    pred = _maps([[0.5, 0.3], [0.4, 0.2], [0.0, 0.0], [0.6, 0.1]])
-    tgt = _maps([[0.0, 1.0], [0.0, 1.0], [0.0, 0.0], [0.0, 0.5]])
-    target = dict(zip(("quality", "cos", "sin", "width"), tgt, strict=True))
-    target["known"] = torch.ones(1, 1, 1, 2)
-    target["geom"] = torch.tensor([0.0, 1.0]).reshape(1, 1, 1, 2)
-    out = grasp_loss(pred, target).as_floats()
-    assert out["quality"] == pytest.approx((_smooth_l1(0.5) + _smooth_l1(0.7)) / 2, rel=1e-6)
-    assert out["cos"] == pytest.approx(_smooth_l1(0.8), rel=1e-6)
-    assert out["width"] == pytest.approx(_smooth_l1(0.4), rel=1e-6)
-    # without the map pixel 0's zeros count: (sl1(0.6) + sl1(0.4)) / 2 for the width
-    del target["geom"]
-    assert grasp_loss(pred, target).width.item() == pytest.approx(
-        (_smooth_l1(0.6) + _smooth_l1(0.4)) / 2, rel=1e-6)
-    # a batch with no known geometry at all (a failure-only frame) adds no angle/width loss
-    target["geom"] = torch.zeros(1, 1, 1, 2)
-    out = grasp_loss(pred, target).as_floats()
-    assert out["width"] == 0.0 and out["cos"] == 0.0 and out["quality"] > 0
-
-
 def test_negative_map_weights_the_quality_term_at_failed_grasps_only():
     # pixel 0: a failed grasp (neg 1, q target 0, predicted 0.6); pixel 1 unlabelled (0.2)
     pred = _maps([[0.6, 0.2], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])

@@ -22,7 +22,7 @@ from torch.utils.data import Dataset
 SAMPLE_KEYS = ("x", "quality", "cos", "sin", "width", "index")
 TARGET_KEYS = ("quality", "cos", "sin", "width")
 #: optional target maps (datasets with failed grasps or partial labels): see engine.losses
-EXTRA_TARGETS = ("known", "neg", "geom")
+EXTRA_TARGETS = ("known", "neg")
 
 
 class GraspDataset(Dataset):

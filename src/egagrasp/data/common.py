@@ -482,13 +482,8 @@ class ImageGraspDataset(GraspDataset):
             neg_map = draw_targets(neg, (s, s))[0]
             known = (known_region(np.concatenate([grasps, neg]), (s, s))
                      if self.items[i].partial else np.ones((s, s), np.float32))
-            # a partial label knows the angle and the opening only on its positive pixels:
-            # the zeros drawn around it (and at a failed grasp) are no width or angle evidence
-            geom = (q > 0).astype(np.float32) if self.items[i].partial else \
-                np.ones((s, s), np.float32)
             out["neg"] = torch.from_numpy(neg_map[None])
             out["known"] = torch.from_numpy(known[None])
-            out["geom"] = torch.from_numpy(geom[None])
         return out
 
     def negatives_view(self, i: int, matrix: np.ndarray) -> np.ndarray:

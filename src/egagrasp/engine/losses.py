@@ -19,12 +19,6 @@ Two optional target maps (B×1×H×W, present when the dataset has such labels):
 * ``neg`` (0/1): the centre regions of grasps that were tried and failed.  The quality term
   adds ``negative``·``neg`` (where the target is not positive) to its weights, pushing the
   predicted quality at a failed grasp towards 0 — the negative evidence of a failed attempt.
-* ``geom`` (0/1): where the angle and width targets are known.  A partial label knows them
-  on its positive pixels only: the zeros drawn around a tried grasp, and everywhere at a
-  failed one, say nothing about the opening or the angle there; taught as targets they
-  shrink a fine-tuned model's openings until the planner's finger check refuses its grasps
-  (docs/model-card.md).  The angle and width terms are the weighted means over
-  ``known``·``geom``.
 """
 
 from __future__ import annotations
@@ -81,10 +75,7 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
     dev = pred.quality.device
     known = target.get("known")
     neg = target.get("neg")
-    geom = target.get("geom")
-    weight_g = None
-    if positive_weight > 0 or known is not None or geom is not None or \
-            (neg is not None and negative > 0):
+    if positive_weight > 0 or known is not None or (neg is not None and negative > 0):
         q = target["quality"].to(device=dev, dtype=torch.float32)
         weight = 1.0 + float(positive_weight) * q
         if known is not None:
@@ -93,11 +84,8 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
         if neg is not None and negative > 0:
             weight_q = weight + float(negative) * neg.to(device=dev, dtype=torch.float32) \
                 * (q <= 0)
-        weight_g = weight if geom is None else \
-            weight * geom.to(device=dev, dtype=torch.float32)
         weight = weight / weight.sum().clamp_min(1e-12)
         weight_q = weight_q / weight_q.sum().clamp_min(1e-12)
-        weight_g = weight_g / weight_g.sum().clamp_min(1e-12)
     for head in HEADS:
         p = getattr(pred, head)
         t = target[head]
@@ -110,7 +98,7 @@ def grasp_loss(pred, target: Mapping[str, torch.Tensor], *, quality: float = 1.0
         if weight is None:
             terms[head] = F.smooth_l1_loss(p.float(), t)
         else:
-            w = weight_q if head == "quality" else weight_g
+            w = weight_q if head == "quality" else weight
             terms[head] = (F.smooth_l1_loss(p.float(), t, reduction="none") * w).sum()
     total = quality * terms["quality"] + angle * (terms["cos"] + terms["sin"]) \
         + width * terms["width"]
