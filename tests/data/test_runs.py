@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from egagrasp.data.folder import FolderDataset
-from egagrasp.data.runs import RunDataWarning, from_runs, grasp_from_row
+from egagrasp.data.runs import RunDataWarning, from_runs, grasp_from_row, run_tags
 from egagrasp.preprocessing import Preprocessing
 
 W, H = 96, 80
@@ -94,3 +94,24 @@ def test_grasp_record_must_be_a_grasp():
         grasp_from_row({"pixel": [1, 2], "angle": 0.0})
     with pytest.raises(ValueError, match="not a valid grasp"):
         grasp_from_row(_g(1, 2, float("nan"), 4))
+
+
+def test_two_runs_with_one_name_keep_every_frame(tmp_path):
+    """Two rounds' ``collect`` folders: frames named after the folder alone would overwrite
+    each other (measured: 732 written, 366 on disk); the tags tell them apart."""
+    rows = [{"attempt": 0, "outcome": "success", "frame": "attempt_000.npz",
+             "grasp": _g(40.0, 35.0, 0.5, 24.0)},
+            {"attempt": 1, "outcome": "failure", "frame": "attempt_001.npz",
+             "grasp": _g(60.0, 45.0, -1.0, 20.0)}]
+    runs = []
+    for name in ("round1", "round2"):
+        (tmp_path / name).mkdir()
+        run = _run(tmp_path / name, rows).rename(tmp_path / name / "collect")
+        runs.append(run)
+    runs.append(runs[0])  # the same folder twice is still two tags, never one file
+    assert run_tags(runs) == ["round1-collect", "round2-collect", "round1-collect-2"]
+    assert run_tags([tmp_path / "round1" / "collect"]) == ["collect"]
+    with pytest.warns(RunDataWarning):
+        stats = from_runs(runs, tmp_path / "out")
+    assert stats["frames"] == 6
+    assert len(FolderDataset(tmp_path / "out", cache=False)) == 6

@@ -75,6 +75,22 @@ def _rows(run: Path) -> list[dict[str, Any]]:
     return rows
 
 
+def run_tags(runs: list[Path]) -> list[str]:
+    """One file-name tag per run folder: its name, or ``parent-name`` where two runs share a
+    name (two rounds' ``collect`` folders), then numbered — never the same tag twice, so one
+    run's frames cannot overwrite another's."""
+    paths = [Path(r).resolve() for r in runs]
+    names = [_safe(p.name) for p in paths]
+    tags = [_safe(f"{p.parent.name}-{p.name}") if names.count(n) > 1 else n
+            for p, n in zip(paths, names, strict=True)]
+    seen: Counter = Counter()
+    out = []
+    for t in tags:
+        seen[t] += 1
+        out.append(t if seen[t] == 1 else f"{t}-{seen[t]}")
+    return out
+
+
 def from_runs(runs: list[str | os.PathLike], out: str | os.PathLike,
               outcomes: tuple[str, ...] = ("success", "failure")) -> dict[str, Any]:
     """Convert the attempts of ``runs`` into the frame folder ``out`` (module doc).
@@ -84,7 +100,8 @@ def from_runs(runs: list[str | os.PathLike], out: str | os.PathLike,
     out = Path(out)
     stats: Counter = Counter()
     skipped: Counter = Counter()
-    for run in map(Path, runs):
+    runs = [Path(r) for r in runs]
+    for run, tag in zip(runs, run_tags(runs), strict=True):
         rows = _rows(run)
         for row in rows:
             outcome = row.get("outcome")
@@ -109,7 +126,7 @@ def from_runs(runs: list[str | os.PathLike], out: str | os.PathLike,
                 continue
             intr = CameraIntrinsics(w, h, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
                                     float(K[1, 2]))
-            prefix = f"{_safe(run.resolve().name)}_{int(row.get('attempt', 0)):04d}"
+            prefix = f"{tag}_{int(row.get('attempt', 0)):04d}"
             ff: FrameFiles = write_frame(out, rgb, depth, intr, prefix=prefix)
             if outcome == "success":
                 ff.write_grasps(g[None])
