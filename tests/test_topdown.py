@@ -240,3 +240,34 @@ def test_finger_check_refuses_a_finger_on_a_wall_and_keeps_a_free_grasp():
     wide = [u[0], v[0], 0.0, 0.13 / 0.0025, 8.0]  # 13 cm: the right finger lands on the wall
     along = [u[0], v[0], np.pi / 2, 0.06 / 0.0025, 8.0]  # along the 10 cm bar: on its top
     assert finger_clear(view, np.array([free, wide, along])).tolist() == [True, False, False]
+
+
+def test_a_grasp_whose_fingers_land_on_the_object_opens_wider_until_they_clear():
+    from egagrasp.topdown import finger_clear, widen_until_clear
+
+    k = CameraIntrinsics(400, 400, 500.0, 500.0, 199.5, 199.5)
+    T = camera_pose(0.5, tilt_deg=0.0)
+    # a 6 cm wide, 5 cm tall bar along y at x = 0; a 10 cm tall wall 7.5 cm to its right
+    depth = render_scene(k, T, box=(-0.03, -0.05, 0.03, 0.05), box_h=0.05)
+    wall = render_scene(k, T, box=(0.075, -0.1, 0.1, 0.1), box_h=0.10)
+    view = topdown_view(np.fmin(depth, wall), k, resolution=0.0025)
+    u, v, _ = view.to_map(np.array([[0.0, 0.0, 0.5]]))
+    r = 0.0025
+    # fingers start 1 cm outside the opening: a 2 cm opening puts them 2 cm from the centre,
+    # on the bar; × 1.5 = 3 cm still (2.5 cm); × 3 = 6 cm clears it (4–5.2 cm, wall at 7.5)
+    narrow = [u[0], v[0], 0.0, 0.02 / r, 8.0]
+    along = [u[0], v[0], np.pi / 2, 0.02 / r, 8.0]  # along the 10 cm bar: no opening clears
+    assert finger_clear(view, np.array([narrow, along])).tolist() == [False, False]
+    g, ok = widen_until_clear(view, np.array([narrow, along]), max_opening=0.16 / r,
+                              factors=(1.5, 3.0))
+    assert ok.tolist() == [True, False]
+    assert g[0, 3] == pytest.approx(0.06 / r) and g[1, 3] == pytest.approx(0.02 / r)
+    assert np.array_equal(g[:, [0, 1, 2, 4]], np.array([narrow, along])[:, [0, 1, 2, 4]])
+    # the first factor that clears is kept, not the widest: 1.5 is not tried once 3 cleared
+    g, ok = widen_until_clear(view, np.array([narrow]), max_opening=0.16 / r,
+                              factors=(3.0, 4.0))
+    assert ok[0] and g[0, 3] == pytest.approx(0.06 / r)
+    # capped below what clears: still refused, its opening as predicted
+    g, ok = widen_until_clear(view, np.array([narrow]), max_opening=0.03 / r,
+                              factors=(1.5, 3.0))
+    assert not ok[0] and g[0, 3] == pytest.approx(0.02 / r)

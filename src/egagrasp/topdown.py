@@ -567,6 +567,32 @@ FLOOR_GAP = 0.005
 CLEARANCE = 0.008
 
 
+#: opening factors :func:`widen_until_clear` tries for a grasp whose fingers land on something
+WIDEN_FACTORS = (1.25, 1.5)
+
+
+def widen_until_clear(view: TopDownView, grasps: np.ndarray, max_opening: float,
+                      factors: tuple[float, ...] = WIDEN_FACTORS
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Grasps (N, 5, map pixels) whose fingers land on something, opened wider until they
+    clear: each refused grasp tries ``opening × factor`` for the factors in order (at most
+    ``max_opening`` pixels) and keeps the first that :func:`finger_clear` passes.  A parallel
+    jaw closes until it touches, so a wider start only has to leave room for the fingers.
+    Returns ``(grasps, clear)``: the grasps with the openings used, and which are clear now."""
+    g = np.array(geometry.as_grasps(grasps) if len(grasps) else np.zeros((0, 5)), np.float64)
+    ok = finger_clear(view, g)
+    for f in factors:
+        todo = np.flatnonzero(~ok & (g[:, 3] < max_opening))
+        if not len(todo):
+            break
+        trial = g[todo].copy()
+        trial[:, 3] = np.minimum(trial[:, 3] * f, max_opening)
+        now = finger_clear(view, trial)
+        g[todo[now]] = trial[now]
+        ok[todo[now]] = True
+    return g, ok
+
+
 def finger_clear(view: TopDownView, grasps: np.ndarray, thickness: float = FINGER_THICKNESS,
                  width: float = FINGER_WIDTH, depth: float = GRASP_DEPTH,
                  clearance: float = CLEARANCE, offset: float = FINGER_OFFSET,

@@ -194,7 +194,8 @@ class Predictor:
         preprocessing: overrides ``model.preprocessing`` (required when the model has none).
         optimize: use ``egagrasp.models.optimize_for_inference`` when available.
         collision_check: camera-aware models only: refuse grasps whose fingers would land on
-            something (:func:`egagrasp.topdown.finger_clear`) and rank the next peaks instead.
+            something (:func:`egagrasp.topdown.finger_clear`) — opened wider first
+            (:func:`egagrasp.topdown.widen_until_clear`) — and rank the next peaks instead.
             Off by default for detection (it lowers the rectangle metric: a grasp that is right
             by the labels may leave no room for the fingers); the grasp planners of the
             simulator and the robot turn it on per call (model card).
@@ -353,10 +354,14 @@ class Predictor:
         if collision_check:  # rank more peaks: some are refused by the finger check
             det = detect_grasps(*maps, width_scale=prep.width_scale, top_k=max(4 * top_k, 20),
                                 **options)
-            from egagrasp.topdown import finger_clear
+            from egagrasp.topdown import widen_until_clear
 
-            keep = np.flatnonzero(finger_clear(view, det.grasps))[:top_k]
-            det = det._replace(grasps=det.grasps[keep], scores=det.scores[keep])
+            # a grasp whose fingers land on something opens wider first (up to the widest
+            # opening the width map can say), then the next peaks are ranked
+            widened, clear = widen_until_clear(view, det.grasps, float(prep.width_scale))
+            keep = np.flatnonzero(clear)[:top_k]
+            det = det._replace(grasps=widened[keep].astype(det.grasps.dtype),
+                               scores=det.scores[keep])
         else:
             det = detect_grasps(*maps, width_scale=prep.width_scale, top_k=top_k, **options)
         grasps = view.grasps_to_source(det.grasps)
