@@ -189,7 +189,8 @@ def test_exploration_tries_lower_ranked_grasps_reproducibly(tmp_path, tabletop, 
 
 @pytest.mark.parametrize("cfg, word", [({"explore": 1.5}, "explore"),
                                        ({"explore": float("nan")}, "explore"),
-                                       ({"explore_seed": 0.5}, "explore_seed")])
+                                       ({"explore_seed": 0.5}, "explore_seed"),
+                                       ({"explore_seed": -1}, "explore_seed")])
 def test_bad_exploration_options_are_refused(cfg, word):
     with pytest.raises(ValueError, match=word):
         LoopConfig(**cfg)

@@ -167,9 +167,9 @@ class LoopConfig:
         for name in ("stop_on_error", "save_frames"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
-        if isinstance(self.explore_seed, bool) or not isinstance(self.explore_seed,
-                                                                  (int, np.integer)):
-            raise ValueError(f"explore_seed must be an integer, got {self.explore_seed!r}")
+        if isinstance(self.explore_seed, bool) or not isinstance(
+                self.explore_seed, (int, np.integer)) or self.explore_seed < 0:
+            raise ValueError(f"explore_seed must be an integer ≥ 0, got {self.explore_seed!r}")
         self.explore_seed = int(self.explore_seed)
         for name in ("home", "place"):
             if getattr(self, name) is not None:
