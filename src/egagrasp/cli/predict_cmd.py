@@ -95,13 +95,15 @@ def workspace_mask(spec: str | None, shape: tuple[int, int], depth: Any = None,
         if depth is None or camera is None:
             raise ValueError("--workspace m:… needs --depth and --camera (the pixels' 3-D "
                              "points)")
+        from egagrasp.camera import CameraIntrinsics, deproject
+
         h, w = shape
         v, u = np.mgrid[0:h, 0:w]
-        z = np.asarray(depth, dtype=np.float64)
+        p = deproject(u, v, depth, CameraIntrinsics.from_dict({"width": w, "height": h,
+                                                               **camera}))
         with np.errstate(invalid="ignore"):
-            x = (u - float(camera["cx"])) * z / float(camera["fx"])
-            y = (v - float(camera["cy"])) * z / float(camera["fy"])
-            mask = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+            mask = (p[..., 0] >= x0) & (p[..., 0] <= x1) & (p[..., 1] >= y0) & \
+                (p[..., 1] <= y1)
         if not mask.any():
             raise ValueError(f"--workspace {spec}: no pixel of the frame lies in that box")
         return mask

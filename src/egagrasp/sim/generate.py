@@ -90,9 +90,6 @@ def is_done(root, plan) -> bool:
 _atomic_bytes = atomic_write_bytes
 
 
-_png = encode_png
-
-
 # --------------------------------------------------------------------------- one scene
 
 
@@ -161,11 +158,11 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
         seg_idx[frame.seg == b] = k
     from egagrasp.data.io import write_depth
 
-    _atomic_bytes(Path(f"{base}_RGB.png"), _png(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
+    _atomic_bytes(Path(f"{base}_RGB.png"), encode_png(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
     write_depth(f"{base}_perfect_depth.tiff", np.nan_to_num(frame.perfect_depth, nan=0.0))
     write_depth(f"{base}_stereo_depth.tiff", frame.depth)
-    _atomic_bytes(Path(f"{base}_mask.png"), _png(np.where(seg_idx > 0, 255, 0).astype(np.uint8)))
-    _atomic_bytes(Path(f"{base}_seg.png"), _png(seg_idx))
+    _atomic_bytes(Path(f"{base}_mask.png"), encode_png(np.where(seg_idx > 0, 255, 0).astype(np.uint8)))
+    _atomic_bytes(Path(f"{base}_seg.png"), encode_png(seg_idx))
     camera_json = {**frame.intrinsics.to_dict(), "depth_units": "float32 TIFF, metres (z-depth)"}
     _atomic_bytes(Path(f"{base}_camera.json"), (json.dumps(camera_json, indent=1) + "\n").encode())
     if keep:
