@@ -9,6 +9,7 @@
 # Every step skips what is done.  Usage: bash scripts/fewshot-sim.sh [WORKDIR] [TRIALS]
 #   MATERIALS=transparent,specular SEED=500 bash scripts/fewshot-sim.sh WORK  (glass and metal)
 #   KINDS=bowl,mug SEED=900 bash scripts/fewshot-sim.sh WORK  (only bowls and mugs)
+#   CANDIDATES=480 ...  (denser labels: 480 simulated candidate grasps per scene, not 48)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=$(realpath -m "${1:-runs/fewshot-sim}")
@@ -16,9 +17,10 @@ T=${2:-150}
 MATERIALS=${MATERIALS:-opaque}
 KINDS=${KINDS:-everyday}
 SEED=${SEED:-300}
+CANDIDATES=${CANDIDATES:-48}
 mkdir -p "$WORK"
 egagrasp sim generate --out "$WORK/all" --scenes 80 --layout nonclutter --objects test \
-  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --tilt 30 --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
+  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --candidates "$CANDIDATES" --tilt 30 --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
 split() {  # name first last
   if [ ! -d "$WORK/$1" ]; then
     mkdir -p "$WORK/$1.tmp"

@@ -55,3 +55,25 @@ def test_train_prints_intervals_and_warns_on_a_tiny_split(cornell_root, tmp_path
     # the trainer's own lines (stderr): the split warning up front, intervals on val and test
     assert "warning: only " in captured.err and "(fewer than 20)" in captured.err
     assert "val acc " in captured.err and captured.err.count("; 95 % CI ") >= 2
+
+
+def test_evaluate_iou_sweep_and_its_checks(cornell_root, tiny_weights, capsys):
+    argv = ["evaluate", "--weights", str(tiny_weights), "--dataset", "cornell", "--root",
+            str(cornell_root), "--batch-size", "4"]
+    assert main([*argv, "--json", "--iou-threshold", "0.1,0.25,0.05",
+                 "--angle-threshold", "45"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["iou_threshold"] == 0.1 and out["angle_threshold_deg"] == 45.0
+    assert list(out["by_iou"]) == ["0.1", "0.05", "0.25"]  # the headline first, then sorted
+    assert out["by_iou"]["0.1"] == out["correct"]
+    assert out["by_iou"]["0.05"] >= out["correct"] >= out["by_iou"]["0.25"]
+    assert main([*argv, "--iou-threshold", "0.25,0.5"]) == 0
+    text = capsys.readouterr().out
+    assert "(IoU > 0.25, angle < 30°)" in text and "  IoU > 0.5 " in text
+    for option, value, message in [("--iou-threshold", "1.2", "in [0, 1)"),
+                                   ("--iou-threshold", "0.3,x", "expected numbers"),
+                                   ("--angle-threshold", "0", "(0, 90]")]:
+        with pytest.raises(SystemExit):
+            main([*argv, option, value])
+        err = capsys.readouterr().err
+        assert option in err and message in err

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
@@ -85,3 +86,50 @@ def test_subset_and_jacquard_output(jacquard_root, tmp_path):
     d = np.hypot(gt_src[:, 0] - x, gt_src[:, 1] - y).min()
     assert 0 <= x < 1024 and 0 <= y < 1024 and d < 15
     json.dumps(res.to_dict())
+
+
+def test_score_grasps_hand_worked():
+    from egagrasp.engine.evaluate import score_grasps
+
+    gt = np.array([[100.0, 100.0, 0.0, 40.0, 20.0]])
+    # the same rectangle 10 px along its opening: overlap 30×20 of a union 2·800 − 600
+    shifted = np.array([[110.0, 100.0, 0.0, 40.0, 20.0]])
+    ok, iou = score_grasps(shifted, gt, 0.25, 30.0)
+    assert ok and iou == pytest.approx(600 / 1000, abs=1e-3)
+    assert score_grasps(shifted, gt, 0.6, 30.0)[0] is False  # IoU 0.6 is not > 0.6
+    # turned 40°: over the angle limit, so its IoU does not count at any threshold
+    turned = np.array([[100.0, 100.0, np.deg2rad(40), 40.0, 20.0]])
+    assert score_grasps(turned, gt, 0.25, 30.0) == (False, 0.0)
+    assert score_grasps(turned, gt, 0.25, 45.0)[0] is True
+    # of two grasps the one within the angle limit gives the IoU
+    ok, iou = score_grasps(np.vstack([turned, shifted]), gt, 0.25, 30.0)
+    assert ok and iou == pytest.approx(0.6, abs=1e-3)
+    assert score_grasps(np.zeros((0, 5)), gt, 0.25, 30.0) == (False, 0.0)
+
+
+def test_iou_sweep_counts_match_independent_scoring(cornell_root, tmp_path):
+    ds = _dataset(cornell_root, tmp_path)
+    maps = [ds[i] for i in range(len(ds))]
+    shift = 6  # small enough that some images stay correct at 0.25 but not all at 0.5
+    sweep = (0.3, 0.5, 0.7)
+    res = evaluate(Replay(maps, shift), ds, optimize=False, batch_size=4, iou_sweep=sweep)
+    assert list(res.by_iou) == ["0.25", "0.3", "0.5", "0.7"]
+    assert res.by_iou["0.25"] == res.correct
+    for t in (0.25, *sweep):
+        expected = sum(rectangle_metric(np.array(it["grasps"][:1]), ds.ground_truth(it["index"]),
+                                        iou_threshold=t) for it in res.items)
+        assert res.by_iou[f"{t:g}"] == expected, t
+    counts = list(res.by_iou.values())
+    assert counts == sorted(counts, reverse=True) and counts[0] > counts[-1]
+    # a stricter angle limit is applied to the sweep too
+    strict = evaluate(Replay(maps, shift), ds, optimize=False, angle_threshold_deg=5.0,
+                      iou_sweep=sweep)
+    assert all(strict.by_iou[k] <= res.by_iou[k] for k in res.by_iou)
+
+
+@pytest.mark.parametrize("kw", [{"iou_threshold": 1.0}, {"iou_sweep": (0.3, -0.1)},
+                                {"angle_threshold_deg": 0.0}, {"angle_threshold_deg": 120.0}])
+def test_bad_thresholds_are_refused(cornell_root, tmp_path, kw):
+    ds = _dataset(cornell_root, tmp_path)
+    with pytest.raises(ValueError, match="threshold"):
+        evaluate(Replay([]), ds, optimize=False, **kw)

@@ -13,7 +13,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="rectangle-metric accuracy of a model on Cornell/Jacquard/folder data",
         description="Evaluate an egagrasp checkpoint, or a published GR-ConvNet/GG-CNN state "
-        "dict (give --model), with the rectangle metric (IoU > 0.25, angle < 30°).")
+        "dict (give --model), with the rectangle metric (IoU > 0.25, angle < 30°; "
+        "--iou-threshold and --angle-threshold change it).")
     p.add_argument("--dataset", required=True, choices=["cornell", "jacquard", "folder"])
     p.add_argument("--root", required=True, help="dataset folder")
     add_weights_arguments(p, backend=False)
@@ -28,6 +29,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--depth", default="perfect", choices=["perfect", "stereo"],
                    help="Jacquard/folder depth image")
     p.add_argument("--top-k", type=int, default=1, help="grasps per image scored (top-k peaks)")
+    p.add_argument("--iou-threshold", type=_thresholds, default=[0.25], metavar="T[,T…]",
+                   help="correct = IoU > T with a label (default 0.25); several, e.g. "
+                   "0.25,0.3,0.4,0.5, score the same predictions at each (the first is the "
+                   "headline accuracy)")
+    p.add_argument("--angle-threshold", type=_angle, default=30.0, metavar="DEG",
+                   help="and an angle within DEG of that label's (default 30)")
     p.add_argument("--batch-size", type=int, default=1)
     p.add_argument("--device", default="cpu")
     p.add_argument("--cache-dir", default=None, help="decoded-sample cache folder")
@@ -36,6 +43,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--save", default=None, help="write per-image results as JSON here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
+
+
+def _thresholds(text: str) -> list[float]:
+    try:
+        values = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 0.25,0.5, got {text!r}") from None
+    if not values:
+        raise argparse.ArgumentTypeError("expected at least one threshold")
+    bad = [v for v in values if not 0.0 <= v < 1.0]
+    if bad:
+        raise argparse.ArgumentTypeError(f"IoU thresholds must be in [0, 1), got {bad[0]:g}")
+    return values
+
+
+def _angle(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected degrees, got {text!r}") from None
+    if not 0.0 < value <= 90.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 90] degrees, got {value:g}")
+    return value
 
 
 def _load_model(args):
@@ -82,7 +112,9 @@ def run(args) -> int:
     result = evaluate(model, dataset, indices, preprocessing=prep, top_k=args.top_k,
                       batch_size=args.batch_size, device=args.device,
                       progress=not args.json and sys.stderr.isatty(),
-                      jacquard_output=args.jacquard_output)
+                      jacquard_output=args.jacquard_output,
+                      iou_threshold=args.iou_threshold[0], iou_sweep=args.iou_threshold[1:],
+                      angle_threshold_deg=args.angle_threshold)
     if args.save:
         save_result(result, args.save)
     from egagrasp.grasp.metric import FEW_IMAGES, accuracy_text, wilson_interval
@@ -90,7 +122,8 @@ def run(args) -> int:
     out = result.to_dict()
     out.update({"ci95": list(wilson_interval(result.correct, result.total)),"note": note, "crop": prep.crop, "input_size": prep.input_size,
                 "split": args.split, "fold": args.fold if args.split != "all" else None,
-                "model": model.model_config["name"]})
+                "model": model.model_config["name"], "iou_threshold": args.iou_threshold[0],
+                "angle_threshold_deg": args.angle_threshold})
     if args.json:
         print(json.dumps(out))
         return 0
@@ -99,7 +132,11 @@ def run(args) -> int:
     print(f"data      {args.dataset} {args.root}  split={args.split}"
           + (f" fold={args.fold}/{args.folds}" if args.split != "all" else "")
           + f"  crop={prep.crop}  input={prep.input_size}²")
-    print(f"accuracy  {accuracy_text(result.correct, result.total, digits=2)}, top-{args.top_k}")
+    rule = f"IoU > {args.iou_threshold[0]:g}, angle < {args.angle_threshold:g}°"
+    print(f"accuracy  {accuracy_text(result.correct, result.total, digits=2)}, top-{args.top_k}"
+          f" ({rule})")
+    for t, c in list(result.by_iou.items())[1:]:
+        print(f"  IoU > {t:<5} {accuracy_text(c, result.total, digits=2)}")
     if result.total < FEW_IMAGES:
         print(f"warning: {result.total} image(s) (fewer than {FEW_IMAGES}): this accuracy says "
               "little beyond its 95 % interval", file=sys.stderr)

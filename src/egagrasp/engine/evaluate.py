@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ from torch import nn
 from egagrasp.data.guard import SkipLog, SkipUnreadable, collate
 from egagrasp.errors import DatasetError
 from egagrasp.grasp.geometry import format_jacquard, transform
-from egagrasp.grasp.metric import rectangle_metric
+from egagrasp.grasp.metric import match_grasps
 from egagrasp.grasp.postprocess import detect_grasps
 from egagrasp.preprocessing import Preprocessing
 
@@ -40,6 +41,8 @@ class EvalResult:
     items: list[dict[str, Any]] = field(default_factory=list)
     #: images not scored because a file could not be used: index, id, reason, message
     skipped_items: list[dict[str, Any]] = field(default_factory=list)
+    #: the thresholds of the sweep ("0.25", …) → correct images at that IoU (same angle limit)
+    by_iou: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self, with_items: bool = False) -> dict[str, Any]:
         d = asdict(self)
@@ -69,6 +72,7 @@ def evaluate(
     angle_threshold_deg: float = 30.0,
     jacquard_output: str | Path | None = None,
     protocol: str = "auto",
+    iou_sweep: Sequence[float] = (),
 ) -> EvalResult:
     """Score ``model`` on ``dataset[indices]`` with the rectangle metric (top-``top_k`` peaks).
 
@@ -83,6 +87,11 @@ def evaluate(
     on each whole source frame with the dataset's camera intrinsics — and scores the grasps
     in source pixels against the labels as the files give them; ``auto`` = ``frame`` for
     camera-aware (``topdown``) models when ``optimize`` (outside training), else ``crop``.
+
+    ``iou_sweep``: more IoU thresholds to score the same predictions at (the angle limit
+    kept), counted in ``EvalResult.by_iou``; each item records ``iou``, the best IoU of its
+    grasps with a label within the angle limit (0 when none is), from which any threshold's
+    count follows: correct at ``t`` ⇔ ``iou > t``.
     """
     from torch.utils.data import DataLoader, Subset
 
@@ -95,10 +104,11 @@ def evaluate(
         raise ValueError("evaluate: no images to evaluate (empty split)")
     if protocol not in ("auto", "crop", "frame"):
         raise ValueError(f"protocol must be 'auto', 'crop' or 'frame', got {protocol!r}")
+    check_thresholds((iou_threshold, *iou_sweep), angle_threshold_deg)
     if protocol == "frame" or (protocol == "auto" and prep.view == "topdown" and optimize):
-        return _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimize,
-                                postprocess, iou_threshold, angle_threshold_deg,
-                                jacquard_output)
+        return _with_sweep(_evaluate_frames(
+            model, dataset, idx, prep, top_k, device, progress, optimize, postprocess,
+            iou_threshold, angle_threshold_deg, jacquard_output), iou_threshold, iou_sweep)
     net = model
     if optimize:
         from egagrasp.models import optimize_for_inference
@@ -147,12 +157,11 @@ def evaluate(
                 if len(gts) == 0:  # nothing to score against: skipped, not counted as wrong
                     no_labels["image_without_grasps"] += 1
                     continue
-                ok = bool(len(det.grasps)) and rectangle_metric(
-                    det.grasps, gts, iou_threshold=iou_threshold,
-                    angle_threshold_deg=angle_threshold_deg)
+                ok, iou = score_grasps(det.grasps, gts, iou_threshold, angle_threshold_deg)
                 correct += ok
                 items.append({"index": int(i), "id": dataset.item_ids[i], "correct": ok,
-                              "grasps": det.grasps.tolist(), "scores": det.scores.tolist()})
+                              "iou": iou, "grasps": det.grasps.tolist(),
+                              "scores": det.scores.tolist()})
                 if jacquard_output is not None and len(det.grasps):
                     jac_lines.append(_jacquard_line(dataset, i, det.grasps))
             if bar is not None:
@@ -168,13 +177,13 @@ def evaluate(
         path = Path(jacquard_output)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(jac_lines))
-    return EvalResult(
+    return _with_sweep(EvalResult(
         accuracy=correct / n, correct=int(correct), total=n,
         ms_network=1000 * t_net / n, ms_postprocess=1000 * t_post / n, batch_size=batch_size,
         skipped=dict(Counter(getattr(dataset, "skipped", {}) or {}) + skips.counts()
                      + no_labels),
         items=items, skipped_items=skips.rows(),
-    )
+    ), iou_threshold, iou_sweep)
 
 
 def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimize, postprocess,
@@ -200,11 +209,9 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         t_pre += p.ms_preprocess
         t_net += p.ms_network
         t_post += p.ms_postprocess
-        ok = bool(len(p.grasps)) and rectangle_metric(
-            p.grasps, raw.grasps, iou_threshold=iou_threshold,
-            angle_threshold_deg=angle_threshold_deg)
+        ok, iou = score_grasps(p.grasps, raw.grasps, iou_threshold, angle_threshold_deg)
         correct += ok
-        items.append({"index": int(i), "id": dataset.item_ids[i], "correct": bool(ok),
+        items.append({"index": int(i), "id": dataset.item_ids[i], "correct": ok, "iou": iou,
                       "grasps": p.grasps.tolist(), "scores": p.scores.tolist(),
                       "ms_preprocess": p.ms_preprocess})
         if jacquard_output is not None and len(p.grasps):
@@ -224,6 +231,35 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         accuracy=correct / n, correct=int(correct), total=n, ms_network=t_net / n,
         ms_postprocess=t_post / n, batch_size=1,
         skipped=dict(getattr(dataset, "skipped", {}) or {}), items=items)
+
+
+def check_thresholds(iou_thresholds: Sequence[float], angle_threshold_deg: float) -> None:
+    """Refuse thresholds the rectangle metric cannot use (IoU in [0, 1), angle in (0, 90])."""
+    for t in iou_thresholds:
+        if not (isinstance(t, (int, float)) and 0.0 <= t < 1.0):
+            raise ValueError(f"IoU threshold must be in [0, 1) (correct = IoU > threshold), "
+                             f"got {t!r}")
+    if not (isinstance(angle_threshold_deg, (int, float)) and 0.0 < angle_threshold_deg <= 90.0):
+        raise ValueError(f"angle threshold must be in (0, 90] degrees, got {angle_threshold_deg!r}")
+
+
+def score_grasps(grasps: np.ndarray, gts: np.ndarray, iou_threshold: float,
+                 angle_threshold_deg: float) -> tuple[bool, float]:
+    """(correct, iou) of an image's ranked grasps against its labels: ``iou`` is the best
+    IoU of a (grasp, label) pair within the angle limit, 0 when no pair is (or no grasp)."""
+    if len(grasps) == 0 or len(gts) == 0:
+        return False, 0.0
+    m = match_grasps(grasps, gts, iou_threshold, angle_threshold_deg)
+    iou = m.iou if m.angle_difference_deg < angle_threshold_deg else 0.0
+    return bool(m.success), float(iou)
+
+
+def _with_sweep(result: EvalResult, iou_threshold: float, sweep: Sequence[float]) -> EvalResult:
+    """Fill ``by_iou`` (the headline threshold first, then the sweep's, sorted)."""
+    thresholds = [iou_threshold, *sorted(set(sweep) - {iou_threshold})]
+    ious = np.array([it["iou"] for it in result.items], dtype=float)
+    result.by_iou = {f"{t:g}": int((ious > t).sum()) for t in thresholds}
+    return result
 
 
 def _jacquard_line(dataset, i: int, grasps: np.ndarray) -> str:
