@@ -46,25 +46,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _thresholds(text: str) -> list[float]:
+    from egagrasp.engine.evaluate import check_thresholds
+
     try:
         values = [float(t) for t in text.split(",") if t.strip()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected numbers like 0.25,0.5, got {text!r}") from None
     if not values:
         raise argparse.ArgumentTypeError("expected at least one threshold")
-    bad = [v for v in values if not 0.0 <= v < 1.0]
-    if bad:
-        raise argparse.ArgumentTypeError(f"IoU thresholds must be in [0, 1), got {bad[0]:g}")
+    try:
+        check_thresholds(values, 30.0)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return values
 
 
 def _angle(text: str) -> float:
+    from egagrasp.engine.evaluate import check_thresholds
+
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected degrees, got {text!r}") from None
-    if not 0.0 < value <= 90.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 90] degrees, got {value:g}")
+    try:
+        check_thresholds((), value)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
     return value
 
 
