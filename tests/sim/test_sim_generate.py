@@ -60,3 +60,35 @@ def test_generation_resumes_and_shards(generated, tmp_path):
     assert len(list(tmp_path.rglob("*_scene.json"))) == 1
     name = next(tmp_path.rglob("*_scene.json")).name
     assert name.startswith("000001_")
+
+
+def test_candidates_fit_the_gripper_as_a_tilted_camera_executes_them():
+    """A chord along a 75°-tilted image's vertical is foreshortened about 4×: the sampler's
+    single px-per-metre scale passes candidates the trial then opens wider than the gripper.
+    Given the camera pose it keeps exactly those whose executed width fits."""
+    from egagrasp.camera import grasp_to_pose
+    from egagrasp.sim import World, build_scene, plan_scene, sample_candidates
+    from egagrasp.sim.camera import SimCamera, default_intrinsics, default_pose
+    from egagrasp.sim.gripper import MAX_OPENING
+
+    limit = MAX_OPENING - 0.02  # the sampler's default max_opening_m
+    with World() as world:
+        plan = plan_scene(3, seed=5, layout="nonclutter", split="test")
+        scene = build_scene(world, plan)
+        cam = SimCamera(default_intrinsics(224), default_pose(tilt_deg=75))
+        f = cam.capture(world, scene.materials, plan.rng("camera"))
+    args = (f.seg, f.perfect_depth, f.intrinsics, scene.bodies)
+
+    def width(g):
+        return grasp_to_pose(g, f.perfect_depth, f.intrinsics, f.T_world_camera,
+                             approach="vertical").width_m
+
+    plain, _ = sample_candidates(*args, np.random.default_rng(0), 100)
+    checked, _ = sample_candidates(*args, np.random.default_rng(0), 100,
+                                   T_world_camera=f.T_world_camera, approach="vertical")
+    widths = np.array([width(g) for g in plain])
+    assert (widths > limit).sum() >= 10  # the defect: many candidates the gripper cannot open
+    assert len(checked) and all(width(g) <= limit for g in checked)
+    # the same draws, only the too-wide ones gone
+    key = lambda rows: sorted(map(tuple, np.round(rows, 6)))  # noqa: E731
+    assert key(checked) == key(plain[widths <= limit])

@@ -135,7 +135,9 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
         frame = camera.capture(world, scene.materials, plan.rng("camera"))
     t_render = time.perf_counter()
     grasps, targets = sample_candidates(frame.seg, frame.perfect_depth, frame.intrinsics,
-                                        scene.bodies, plan.rng("candidates"), config.candidates)
+                                        scene.bodies, plan.rng("candidates"), config.candidates,
+                                        T_world_camera=frame.T_world_camera,
+                                        approach=config.approach)
     state = world.save_state()
     keep, reasons = [], Counter()
     for g, target in zip(grasps, targets, strict=True):

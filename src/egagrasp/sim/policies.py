@@ -82,10 +82,25 @@ def _chords(mask: np.ndarray, centres: np.ndarray, angles: np.ndarray, max_px: f
     return length, offset
 
 
+def _executed_width(grasps: np.ndarray, depth: np.ndarray, intrinsics, T_world_camera,
+                    approach: str) -> np.ndarray:
+    """Metric width (m) of each image grasp as a trial executes it (inf without depth)."""
+    from egagrasp.camera import NoDepthError, grasp_to_pose
+
+    out = np.full(len(grasps), np.inf)
+    for i, g in enumerate(grasps):
+        try:
+            out[i] = grasp_to_pose(g, depth, intrinsics, T_world_camera, approach=approach).width_m
+        except NoDepthError:
+            pass
+    return out
+
+
 def sample_candidates(seg: np.ndarray, depth: np.ndarray, intrinsics, bodies, rng,
                       n: int = 64, margin_m: float = 0.005,
                       max_opening_m: float = MAX_OPENING - 0.02,
-                      axis_fraction: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                      axis_fraction: float = 0.5, T_world_camera=None,
+                      approach: str = "vertical") -> tuple[np.ndarray, np.ndarray]:
     """Candidate grasps on the objects' masks: (grasps (M, 5) px, target body ids (M,)).
 
     Per candidate: an object (uniformly among the visible ones), a centre pixel on its
@@ -95,6 +110,14 @@ def sample_candidates(seg: np.ndarray, depth: np.ndarray, intrinsics, bodies, rn
     Candidates whose chord leaves the image or exceeds ``max_opening_m``, or whose moved
     centre is off the object, are dropped, so M ≤ ``n``.  Jaw = the finger pad width in
     pixels.
+
+    The chord is measured at one scale (px per metre at the object's median depth), which
+    is the executed width only for a camera looking straight down.  Given the camera pose
+    ``T_world_camera``, each candidate's width is also measured as the trial will execute
+    it (:func:`egagrasp.camera.grasp_to_pose` with ``approach``, on ``depth``) and those
+    wider than ``max_opening_m`` are dropped too: on a tilted camera a chord along the
+    image's vertical is foreshortened (÷ cos tilt), so without this check a 75°-tilted
+    view's labels open wider than the gripper can (measured in docs/model-card.md).
     """
     seg = np.asarray(seg)
     visible = [b for b in bodies if (seg == b).sum() >= 30]
@@ -132,6 +155,9 @@ def sample_candidates(seg: np.ndarray, depth: np.ndarray, intrinsics, bodies, rn
         c = np.clip(np.rint(centres).astype(int), 0, [mask.shape[1] - 1, mask.shape[0] - 1])
         ok &= mask[c[:, 1], c[:, 0]]  # the moved centre must still be on the object
         g = np.column_stack([centres, angles, opening, np.full(k, PAD_WIDTH * ppm)])[ok]
+        if T_world_camera is not None and len(g):
+            g = g[_executed_width(g, depth, intrinsics, T_world_camera, approach)
+                  <= max_opening_m]
         grasps.append(g)
         targets.append(np.full(len(g), b, dtype=int))
     if not grasps:
@@ -243,7 +269,9 @@ class OraclePolicy:
         t0 = time.perf_counter()
         bodies = frame.info.get("bodies", list(self.world.objects))
         grasps, _ = sample_candidates(frame.seg, frame.perfect_depth, frame.intrinsics,
-                                      bodies, self.rng, self.candidates)
+                                      bodies, self.rng, self.candidates,
+                                      T_world_camera=frame.T_world_camera,
+                                      approach=self.approach)
         depth = getattr(frame, self.use)
         state = self.world.save_state()
         found = -1
