@@ -115,6 +115,21 @@ class SupportPlane:
         return float(self.offset)
 
 
+def view_outside(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
+                 ) -> str | None:
+    """Why the view of ``plane`` lies outside the ranges a model was trained on (``views``,
+    e.g. ``{"tilt_deg": (0, 60)}``: :func:`egagrasp.models.hub.trained_views`), or None."""
+    if not views or "tilt_deg" not in views:
+        return None
+    lo, hi = views["tilt_deg"]
+    tilt = plane.tilt_deg
+    if lo <= tilt <= hi:
+        return None
+    return (f"the camera looks at the table {tilt:.0f}° from straight down, outside the "
+            f"{lo:g}–{hi:g}° this model was trained on: expect worse grasps, and read a "
+            "rectangle accuracy at such tilts with care (docs/model-card.md)")
+
+
 def _quad_terms(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
 

@@ -112,3 +112,40 @@ def test_metric_workspace_box_keeps_grasps_inside_it(capsys, tabletop_dir):
         workspace_mask("m:0,0,1,1", (4, 6))
     with pytest.raises(ValueError, match="no pixel"):
         workspace_mask("m:50,50,60,60", (4, 6), d, cam)
+
+
+@pytest.mark.parametrize("tilt", [30.0, 70.0])
+def test_predict_reports_the_table_and_warns_outside_the_trained_tilts(capsys, tmp_path, tilt):
+    """A simulated frame of a known camera: the fitted table matches the camera's pose, and
+    only a view tilted beyond the packaged default's 0–60° gets the warning."""
+    pytest.importorskip("pybullet")
+    from egagrasp.sim import World, build_scene, plan_scene
+    from egagrasp.sim.camera import SimCamera, default_intrinsics, default_pose
+    from egagrasp.sim.world import TABLE_Z
+
+    with World() as world:
+        plan = plan_scene(0, seed=3, layout="nonclutter", split="test")
+        scene = build_scene(world, plan)
+        f = SimCamera(default_intrinsics(320), default_pose(tilt_deg=tilt)).capture(
+            world, scene.materials, plan.rng("camera"))
+    cv2.imwrite(str(tmp_path / "color.png"), cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
+    depth_mm = np.where(np.isfinite(f.depth), np.round(f.depth * 1000), 0).astype(np.uint16)
+    cv2.imwrite(str(tmp_path / "depth.png"), depth_mm)
+    (tmp_path / "camera.json").write_text(json.dumps({**f.intrinsics.to_dict(),
+                                                      "depth_scale": 0.001}))
+    rc = main(["predict", "--rgb", str(tmp_path / "color.png"), "--depth",
+               str(tmp_path / "depth.png"), "--camera", str(tmp_path / "camera.json"),
+               "--weights", "ggcnn2-dr", "--json"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    out = json.loads(captured.out)
+    table = out["table"]
+    assert ("warning: the camera looks at the table" in captured.err) == (tilt > 60)
+    # independent: the camera's height above the table plane and its tilt, from its pose
+    T = np.asarray(f.T_world_camera)
+    assert table["distance_m"] == pytest.approx(T[2, 3] - TABLE_Z, abs=0.01)
+    assert table["tilt_deg"] == pytest.approx(tilt, abs=1.5)
+    if tilt > 60:
+        assert "70° from straight down" in table["warning"] and "0–60°" in table["warning"]
+    else:
+        assert table["warning"] is None

@@ -112,3 +112,30 @@ def test_default_model_transfers_to_the_shared_real_frames(samples):
     on = [bool(mask[int(round(g[1])), int(round(g[0]))]) for g in p.grasps]
     assert on and on[0], f"best grasp off the objects: {p.grasps[:1]}"
     assert sum(on) >= 4, f"only {sum(on)} of the top 5 on objects"
+
+
+def test_trained_views_of_packaged_fine_tuned_and_plain_models():
+    """The packaged simulator-trained models know the tilts they saw; a checkpoint's own
+    ``meta["trained_views"]`` wins; a model without either has no range (no warning)."""
+    import types
+
+    from egagrasp.models.hub import trained_views
+    from egagrasp.topdown import SupportPlane, view_outside
+
+    assert trained_views(models.load("ggcnn2-dr")) == {"tilt_deg": (0.0, 60.0)}
+    own = types.SimpleNamespace(meta={"packaged_name": "ggcnn2-dr",
+                                      "trained_views": {"tilt_deg": [0, 80]}})
+    assert trained_views(own) == {"tilt_deg": (0.0, 80.0)}
+    assert trained_views(types.SimpleNamespace(meta={})) is None
+    assert trained_views(object()) is None
+
+    def plane(deg):  # normal at ``deg`` from the optical axis, 0.5 m away
+        t = np.radians(deg)
+        return SupportPlane(np.array([0.0, np.sin(t), -np.cos(t)]), 0.5, 1.0, (0.0,) * 6)
+
+    views = {"tilt_deg": (0.0, 60.0)}
+    assert plane(59.0).tilt_deg == pytest.approx(59.0)
+    assert view_outside(plane(59.0), views) is None
+    assert "61° from straight down" in view_outside(plane(61.0), views)
+    assert view_outside(plane(75.0), None) is None
+    assert view_outside(plane(75.0), {"tilt_deg": (0.0, 80.0)}) is None

@@ -108,3 +108,25 @@ def test_serve_builds_the_app(weights, table_calibration, tmp_path):
     assert not serve_cmd.is_loopback("0.0.0.0")
     with pytest.raises(ValueError, match="port"):
         run("serve", "--weights", weights, "--port", 0)
+
+
+def test_run_logs_the_table_and_warns_once_outside_the_trained_tilts(tmp_path, caplog):
+    """Each attempt's log row holds the fitted table as the camera sees it; a camera tilted
+    beyond the packaged default's 0–60° is warned about once per run, not once per attempt."""
+    pytest.importorskip("pybullet")
+    import logging
+
+    with caplog.at_level(logging.WARNING, logger="egagrasp.loop"):
+        rc = run("run", "--camera", "sim", "--robot", "sim", "--weights", "ggcnn2-dr",
+                 "--attempts", 2, "--sim-layout", "isolated", "--sim-tilt", 70,
+                 "--run-dir", tmp_path / "sim", "--no-save-frames")
+    assert rc == 0
+    rows = [json.loads(x) for x in (tmp_path / "sim" / "attempts.jsonl").read_text().split("\n")
+            if x]
+    assert len(rows) == 2
+    for row in rows:
+        table = row["plan"]["table"]
+        assert table["tilt_deg"] == pytest.approx(70, abs=1.5)
+        assert "outside the 0–60°" in table["warning"]
+    warned = [r for r in caplog.records if "looks at the table" in r.getMessage()]
+    assert len(warned) == 1

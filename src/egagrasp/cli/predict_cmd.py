@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from typing import Any
 
 from egagrasp.cli.weights_options import add_weights_arguments, open_weights  # noqa: F401
@@ -197,6 +198,8 @@ def run(args: argparse.Namespace) -> int:
     shape = (rgb if rgb is not None else depth).shape
     out = {"weights": str(args.weights), "backend": backend,
            "image_size": [int(shape[1]), int(shape[0])], **out, "figure": args.out}
+    if (out.get("table") or {}).get("warning"):
+        print(f"warning: {out['table']['warning']}", file=sys.stderr)
     if args.json:
         print(json.dumps(out))
         return 0
@@ -208,6 +211,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{g['rank'] + 1}. {describe(g)}")
     if camera is None:
         print("(give --camera camera.json for camera coordinates)")
+    table = out.get("table")
+    if table:
+        print(f"table (fitted): {100 * table['distance_m']:.1f} cm from the camera, which "
+              f"is tilted {table['tilt_deg']:.1f}° from looking straight down on it")
     t = out["timing_ms"]
     print(f"time: {t['preprocess']:.1f} ms preprocessing, {t['network']:.1f} ms network "
           f"({backend}), {t['postprocess']:.1f} ms post-processing")

@@ -223,6 +223,10 @@ class Predictor:
                              f"{', '.join(POSTPROCESS_OPTIONS)}")
         self.postprocess = pp
         self.collision_check = bool(collision_check)
+        from egagrasp.models.hub import trained_views
+
+        #: the view ranges the model was trained on (None = unknown): planners warn outside
+        self.trained_views = trained_views(model)
         if _is_torch_module(model):
             self.backend: Callable[[np.ndarray], Any] = TorchBackend(model, device, optimize)
         elif callable(model):

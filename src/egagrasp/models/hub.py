@@ -36,6 +36,12 @@ PACKAGED: dict[str, str] = {"ggcnn2-dr": "ggcnn2_dr.pt", "eganet-s-dr": "eganet_
 #: eganet-s-dr is the EGA-Net trained the same way, eganet-s-sim the first (crop) model
 DEFAULT_WEIGHTS = "ggcnn2-dr"
 BACKENDS = ("torch", "onnxruntime")
+#: the views the packaged camera-aware models were trained on: the simulator's domain
+#: randomisation drew camera tilts of 0–60° from straight down (docs/model-card.md).  A
+#: frame tilted beyond that is outside what they have seen (measured at 75°: the default
+#: grasps 99/150 in the cell, and fine-tuning from simulated labels there lowered it)
+TRAINED_VIEWS: dict[str, dict[str, tuple[float, float]]] = {
+    "ggcnn2-dr": {"tilt_deg": (0.0, 60.0)}, "eganet-s-dr": {"tilt_deg": (0.0, 60.0)}}
 
 
 def weights_dir() -> Path:
@@ -71,6 +77,18 @@ def _onnx_cache(path: Path, config: Any = None) -> Path:
 
 def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
+
+
+def trained_views(net: Any) -> dict[str, tuple[float, float]] | None:
+    """The view ranges a model was trained on: its checkpoint's ``meta["trained_views"]``,
+    else those of the packaged model it is (:data:`TRAINED_VIEWS`); None when unknown (a
+    fine-tune, a published state dict, an export)."""
+    meta = getattr(net, "meta", None) or {}
+    views = meta.get("trained_views")
+    if views is None:
+        views = TRAINED_VIEWS.get(str(meta.get("packaged_name")))
+    return None if views is None else {k: (float(v[0]), float(v[1])) for k, v in
+                                       dict(views).items()}
 
 
 def loaded_note(net: Any) -> str | None:

@@ -411,6 +411,8 @@ class GraspLoop:
                 "intrinsics": camera.intrinsics.to_dict(), **(info or {})}
         (self.run_dir / "run.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
         self._jsonl = open(self.run_dir / "attempts.jsonl", "a", encoding="utf-8")  # noqa: SIM115
+        #: whether a view outside the model's training range was logged (once per run)
+        self._view_warned = False
 
     # ------------------------------------------------------------------------ public
 
@@ -474,7 +476,12 @@ class GraspLoop:
                 row["robot_pose_capture"] = _vec(self.robot.current_pose())
             plan = self.planner.plan(frame, self.T_base_camera())
             row["plan"] = {"n_grasps": len(plan.grasps), "dropped": plan.dropped,
-                           "ms": round(plan.ms, 1)}
+                           "ms": round(plan.ms, 1), "table": plan.table}
+            warning = (plan.table or {}).get("warning")
+            if warning and not self._view_warned:
+                self._view_warned = True
+                log.warning("attempt %d: %s (each attempt's plan.table in attempts.jsonl)",
+                            index, warning)
             row["grasps"] = [g.to_dict() for g in plan.grasps]
             # drawn every attempt, so the stream does not depend on what was planned
             explore = bool(self._explore_rng.random() < self.config.explore)

@@ -83,6 +83,10 @@ class Plan:
         T_base_camera: the camera pose used (None = uncalibrated, camera frame).
         dropped: image grasps that were dropped, with the reason.
         ms: planning time (ms), network included.
+        table: camera-aware models: the fitted support plane as the camera sees it —
+            ``distance_m`` (camera centre to the plane), ``tilt_deg`` (optical axis to the
+            plane's normal) and ``warning`` (:func:`egagrasp.topdown.view_outside`: a view
+            outside the model's training range, else None); None for crop models.
     """
 
     grasps: list[PlannedGrasp]
@@ -90,6 +94,7 @@ class Plan:
     T_base_camera: np.ndarray | None
     dropped: list[dict[str, Any]] = field(default_factory=list)
     ms: float = 0.0
+    table: dict[str, Any] | None = None
 
     @property
     def best(self) -> PlannedGrasp | None:
@@ -106,6 +111,7 @@ class Plan:
             "window": {"x0": w.x0, "y0": w.y0, "size": w.size, "output": w.output},
             "timing_ms": {"preprocess": _r(p.ms_preprocess, 1), "network": _r(p.ms_network, 1),
                           "postprocess": _r(p.ms_postprocess, 1), "total": _r(self.ms, 1)},
+            "table": self.table,
         }
 
 
@@ -198,7 +204,16 @@ class GraspPlanner:
                 continue
             out.append(PlannedGrasp(len(out), float(s), np.asarray(g, float), pose,
                                     T is not None))
+        table = None
+        view = getattr(pred, "view", None)
+        if view is not None:
+            from egagrasp.topdown import view_outside
+
+            table = {"distance_m": _r(view.plane.distance, 4),
+                     "tilt_deg": _r(view.plane.tilt_deg, 2),
+                     "warning": view_outside(view.plane,
+                                             getattr(self.predictor, "trained_views", None))}
         return Plan(out, pred, None if T is None else T.copy(), dropped,
-                    1000 * (time.perf_counter() - t0))
+                    1000 * (time.perf_counter() - t0), table)
 
     __call__ = plan
