@@ -271,3 +271,23 @@ def test_a_grasp_whose_fingers_land_on_the_object_opens_wider_until_they_clear()
     g, ok = widen_until_clear(view, np.array([narrow]), max_opening=0.03 / r,
                               factors=(1.5, 3.0))
     assert not ok[0] and g[0, 3] == pytest.approx(0.02 / r)
+
+
+def test_fit_table_finds_a_synthetic_plane_and_refuses_empty_depth():
+    """A plane 0.6 m from the camera, its normal 40° from the optical axis (about x): the
+    depth of pixel (u, v) is −offset / (n · ray) (hand-worked), and the fit gives both back."""
+    from egagrasp.topdown import fit_table
+
+    k = CameraIntrinsics(fx=500.0, fy=500.0, cx=159.5, cy=119.5, width=320, height=240)
+    t = np.radians(40.0)
+    n = np.array([0.0, np.sin(t), -np.cos(t)])
+    v, u = np.mgrid[0:240, 0:320]
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, float)], -1)
+    depth = (0.6 / -(rays @ n)).astype(np.float32)  # n·p + 0.6 = 0 with p = z·ray
+    plane = fit_table(depth, k)
+    assert plane.tilt_deg == pytest.approx(40.0, abs=0.05)
+    assert plane.distance == pytest.approx(0.6, abs=1e-3)
+    with pytest.raises(ValueError, match="valid pixels"):
+        fit_table(np.zeros((240, 320), np.float32), k)
+    with pytest.raises(ValueError, match="H×W"):
+        fit_table(np.zeros(10, np.float32), k)

@@ -115,6 +115,27 @@ class SupportPlane:
         return float(self.offset)
 
 
+def fit_table(depth: np.ndarray, intrinsics: CameraIntrinsics, depth_is_range: bool = False,
+              stride: int = 4) -> SupportPlane:
+    """The support plane of one frame (every ``stride``-th valid pixel, as
+    :func:`topdown_view` filters depth), without building the view: a set-up check.
+
+    Raises:
+        ValueError: fewer than 100 valid depth pixels, or no plane.
+    """
+    d = np.asarray(depth, dtype=np.float32)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be H×W, got shape {d.shape}")
+    z = range_to_z(d, intrinsics) if depth_is_range else d
+    with np.errstate(invalid="ignore"):
+        z = np.where(np.isfinite(z) & (z > 0.05) & (z < 10.0), z, np.nan).astype(np.float32)
+    pts, _, _ = _deproject_grid(z, intrinsics, max(1, int(stride)))
+    if len(pts) < 100:
+        raise ValueError(f"depth has only {len(pts)} valid pixels (every {stride}th): no "
+                         "table to fit")
+    return fit_plane(pts, bend=False)
+
+
 def view_outside(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
                  ) -> str | None:
     """Why the view of ``plane`` lies outside the ranges a model was trained on (``views``,

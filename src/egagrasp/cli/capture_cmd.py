@@ -71,6 +71,23 @@ def capture(camera: Any, out: str, count: int | None, every: float | None = None
     return written
 
 
+def table_check(frame: Any) -> dict[str, Any]:
+    """The fitted table of ``frame`` as the camera sees it (``distance_m``, ``tilt_deg``)
+    and, where its tilt is outside what the packaged default was trained on, a ``warning``;
+    ``{"error": …}`` where no table can be fitted."""
+    from egagrasp.models.hub import DEFAULT_WEIGHTS, TRAINED_VIEWS
+    from egagrasp.topdown import fit_table, view_outside
+
+    try:
+        plane = fit_table(frame.depth, frame.intrinsics)
+    except ValueError as exc:
+        return {"distance_m": None, "tilt_deg": None, "error": str(exc)}
+    warning = view_outside(plane, TRAINED_VIEWS[DEFAULT_WEIGHTS])
+    return {"distance_m": round(plane.distance, 4), "tilt_deg": round(plane.tilt_deg, 2),
+            "warning": None if warning is None else
+            f"{DEFAULT_WEIGHTS} (the default): {warning}"}
+
+
 def run(args: Any) -> int:
     import json
 
@@ -102,11 +119,22 @@ def run(args: Any) -> int:
                     cell.new_scene()
                 first[0] = False
 
+        table: dict[str, Any] = {}
+
         def report(ff: Any, frame: Any) -> None:
+            first = not table
+            if first:  # where is the table: a set-up check on the first frame
+                table.update(table_check(frame))
+                if table.get("warning"):
+                    print(f"warning: {table['warning']}", file=sys.stderr, flush=True)
             if not args.json:
                 lo, hi = frame.depth_range()
-                print(f"{ff.folder / ff.prefix}: {frame.intrinsics.width}×"
-                      f"{frame.intrinsics.height}, depth {lo:.3f}–{hi:.3f} m", flush=True)
+                line = (f"{ff.folder / ff.prefix}: {frame.intrinsics.width}×"
+                        f"{frame.intrinsics.height}, depth {lo:.3f}–{hi:.3f} m")
+                if first and table.get("tilt_deg") is not None:
+                    line += (f"; table (fitted) {100 * table['distance_m']:.1f} cm away, "
+                             f"camera tilted {table['tilt_deg']:.1f}°")
+                print(line, flush=True)
 
         written = capture(camera, args.out, count, args.every, args.depth_scale, before,
                           report)
@@ -115,8 +143,8 @@ def run(args: Any) -> int:
             if thing is not None:
                 thing.close()
     if args.json:
-        print(json.dumps({"out": str(args.out), "frames": [f.prefix for f in written]},
-                         indent=1))
+        print(json.dumps({"out": str(args.out), "frames": [f.prefix for f in written],
+                          "table": table or None}, indent=1))
     else:
         print(f"wrote {len(written)} frame(s) to {args.out}; label them with: egagrasp label "
               f"{args.out}")
