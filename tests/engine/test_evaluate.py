@@ -133,3 +133,28 @@ def test_bad_thresholds_are_refused(cornell_root, tmp_path, kw):
     ds = _dataset(cornell_root, tmp_path)
     with pytest.raises(ValueError, match="threshold"):
         evaluate(Replay([]), ds, optimize=False, **kw)
+
+
+def test_frames_beyond_the_trained_tilts_are_counted_and_warned(tmp_path):
+    """Camera-aware evaluation records each frame's fitted tilt; with the packaged default
+    (trained at 0–60°) frames of a 70°-tilted camera are counted in ``view_warning``, those
+    of a 30° one are not."""
+    pytest.importorskip("pybullet")
+    from egagrasp import models
+    from egagrasp.cli.main import main
+
+    model = models.load("ggcnn2-dr")
+    got = {}
+    for tilt in (30, 70):
+        root = tmp_path / f"t{tilt}"
+        assert main(["capture", "--camera", "sim", "--sim-tilt", str(tilt), "--sim-layout",
+                     "isolated", "--count", "2", "--out", str(root), "--json"]) == 0
+        for k in range(2):  # one hand label per frame: what is scored does not matter here
+            (root / f"frame_{k:06d}_grasps.txt").write_text("112.0;112.0;0.0;30.0;10.0\n")
+        res = evaluate(model, open_dataset("folder", root, prep=model.preprocessing,
+                                           cache=False), preprocessing=model.preprocessing)
+        got[tilt] = res
+        assert [it["tilt_deg"] for it in res.items] == pytest.approx([tilt, tilt], abs=1.5)
+    assert got[30].view_warning is None
+    assert got[70].view_warning.startswith("2 of 2 frame(s) are seen from a camera tilted "
+                                           "beyond the 0–60°")

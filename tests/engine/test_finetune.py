@@ -15,7 +15,7 @@ from egagrasp.cli.main import main as cli_main
 from egagrasp.data import open_dataset
 from egagrasp.engine.config import ConfigError, TrainConfig
 from egagrasp.engine.evaluate import evaluate
-from egagrasp.engine.finetune import FEW_SHOT_DEFAULTS, cross_validate
+from egagrasp.engine.finetune import FEW_SHOT_DEFAULTS, cross_validate, summary_lines
 from egagrasp.engine.train import encoder_parameters, init_config, split_indices, train
 from egagrasp.models.registry import available
 from egagrasp.preprocessing import Preprocessing
@@ -83,6 +83,14 @@ def test_cross_validation_scores_every_frame_once_before_and_after(cornell_root,
     assert report["before"]["correct"] == evaluate(net, ds).correct
     saved = json.loads((tmp_path / "cv" / "cv.json").read_text())
     assert saved["after"] == report["after"]
+    # Cornell's Kinect looks at its table 51–56° from straight down: inside the default's
+    # 0–60°, so no frame is counted as outside it
+    tilts = [t for f in report["folds"] for t in f["tilt_deg"]]
+    assert len(tilts) == 10 and all(45 < t < 60 for t in tilts)
+    assert report["views_outside"] == 0
+    assert not any("warning" in line for line in summary_lines(report))
+    assert "3 of 10 held-out frame(s) are seen from a camera tilted beyond" in \
+        summary_lines({**report, "views_outside": 3})[-1]
     # finished folds are not trained again
     best = tmp_path / "cv" / "fold_0" / "best.pt"
     stamp = best.stat().st_mtime_ns

@@ -131,6 +131,8 @@ def run(args) -> int:
                 "split": args.split, "fold": args.fold if args.split != "all" else None,
                 "model": model.model_config["name"], "iou_threshold": args.iou_threshold[0],
                 "angle_threshold_deg": args.angle_threshold})
+    if result.view_warning:
+        print(f"warning: {result.view_warning}", file=sys.stderr)
     if args.json:
         print(json.dumps(out))
         return 0

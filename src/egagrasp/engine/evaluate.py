@@ -43,6 +43,12 @@ class EvalResult:
     skipped_items: list[dict[str, Any]] = field(default_factory=list)
     #: the thresholds of the sweep ("0.25", …) → correct images at that IoU (same angle limit)
     by_iou: dict[str, int] = field(default_factory=dict)
+    #: camera-aware models: how many frames were seen from a camera tilted beyond the range
+    #: the model was trained on (:func:`egagrasp.topdown.view_outside`), as one line; None
+    #: when none was (or the range is unknown)
+    view_warning: str | None = None
+    #: the number of frames that ``view_warning`` counts
+    views_outside: int = 0
 
     def to_dict(self, with_items: bool = False) -> dict[str, Any]:
         d = asdict(self)
@@ -199,8 +205,11 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         from tqdm import tqdm
 
         bar = tqdm(total=len(idx), desc="evaluate", unit="img")
+    from egagrasp.topdown import view_outside
+
     correct, items, jac_lines = 0, [], []
     t_net = t_post = t_pre = 0.0
+    outside = 0
     for i in idx.tolist():
         raw = dataset.load_raw(i)
         camera = dataset.camera(i) if prep.view == "topdown" else None
@@ -211,9 +220,13 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         t_post += p.ms_postprocess
         ok, iou = score_grasps(p.grasps, raw.grasps, iou_threshold, angle_threshold_deg)
         correct += ok
+        view = getattr(p, "view", None)
+        if view is not None and view_outside(view.plane, predictor.trained_views):
+            outside += 1
         items.append({"index": int(i), "id": dataset.item_ids[i], "correct": ok, "iou": iou,
                       "grasps": p.grasps.tolist(), "scores": p.scores.tolist(),
-                      "ms_preprocess": p.ms_preprocess})
+                      "ms_preprocess": p.ms_preprocess,
+                      "tilt_deg": None if view is None else round(view.plane.tilt_deg, 2)})
         if jacquard_output is not None and len(p.grasps):
             name = Path(str(dataset.item_ids[i])).name
             jac_lines.append(f"{name}\n{format_jacquard(p.grasps[:1]).strip()}\n")
@@ -227,10 +240,18 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(jac_lines))
     n = len(items)
+    warning = None
+    if outside:
+        lo, hi = predictor.trained_views["tilt_deg"]
+        warning = (f"{outside} of {n} frame(s) are seen from a camera tilted beyond the "
+                   f"{lo:g}–{hi:g}° this model was trained on: there a top-down grasp drawn in "
+                   "the image moves far with a few cm of height, so their rectangle accuracy "
+                   "says little about grasping (docs/model-card.md)")
     return EvalResult(
         accuracy=correct / n, correct=int(correct), total=n, ms_network=t_net / n,
         ms_postprocess=t_post / n, batch_size=1,
-        skipped=dict(getattr(dataset, "skipped", {}) or {}), items=items)
+        skipped=dict(getattr(dataset, "skipped", {}) or {}), items=items,
+        view_warning=warning, views_outside=outside)
 
 
 def check_thresholds(iou_thresholds: Sequence[float], angle_threshold_deg: float) -> None:

@@ -61,7 +61,9 @@ def _before(cfg: TrainConfig, test_idx: list[int]) -> dict[str, Any]:
     ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
     res = evaluate(model, ds, test_idx, top_k=cfg.top_k)
     return {"correct": res.correct, "total": res.total,
-            "items": [bool(r.get("correct")) for r in res.items]}
+            "items": [bool(r.get("correct")) for r in res.items],
+            "tilt_deg": [r.get("tilt_deg") for r in res.items],
+            "views_outside": res.views_outside}
 
 
 def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
@@ -94,7 +96,8 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         row = {"fold": fold, "run": os.fspath(run), "images": test_idx,
                "after": {"correct": int(test.get("correct", 0)),
                          "total": int(test.get("total", 0))},
-               "before": {"correct": before["correct"], "total": before["total"]}}
+               "before": {"correct": before["correct"], "total": before["total"]},
+               "tilt_deg": before["tilt_deg"], "views_outside": before["views_outside"]}
         folds.append(row)
         log(f"fold {fold + 1}/{k}: before {row['before']['correct']}/{row['before']['total']}, "
             f"after {row['after']['correct']}/{row['after']['total']}")
@@ -107,6 +110,9 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         "frames": a_n, "before": _pooled(b_c, b_n), "after": _pooled(a_c, a_n),
         "gain_points": (100 * (a_c / a_n - b_c / b_n)) if a_n and b_n else None,
         "folds": folds,
+        # held-out frames seen beyond the tilts the starting model was trained on (counted by
+        # its evaluation): their rectangle accuracies say little about grasping
+        "views_outside": sum(f["views_outside"] for f in folds),
         "config": {key: cfg.to_dict()[key] for key in (
             "epochs", "lr", "batch_size", "freeze_encoder_epochs", "augment", "scheduler",
             "loss_negative", "seed")},
@@ -135,6 +141,11 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
              f"  after fine-tuning:  {accuracy_text(a['correct'], a['total'])}"]
     if report.get("gain_points") is not None:
         lines.append(f"  gain {report['gain_points']:+.1f} points")
+    if report.get("views_outside"):
+        lines.append(f"  warning: {report['views_outside']} of {report['frames']} held-out "
+                     f"frame(s) are seen from a camera tilted beyond the range "
+                     f"{report['init']} was trained on: their rectangle accuracy says little "
+                     "about grasping (docs/model-card.md)")
     if report.get("final"):
         lines.append(f"  final model (all frames): {report['final']}")
     return lines
