@@ -43,7 +43,7 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
     from egagrasp.bench.report import describe_machine
     from egagrasp.engine.predict import Predictor
     from egagrasp.models.hub import DEFAULT_WEIGHTS
-    from egagrasp.topdown import topdown_view
+    from egagrasp.topdown import fit_table, topdown_view
 
     weights = weights or DEFAULT_WEIGHTS
     net = model if model is not None else models.open_model(weights, log=None)
@@ -55,9 +55,12 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
     for label, rgb, depth, k, is_range in _frames(Path(samples)):
         rgb_in = rgb if "rgb" in prep.channels else None
         view = topdown_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
-        times_view, times_pred, parts = [], [], []
+        times_view, times_pred, times_table, parts = [], [], [], []
         predictor.predict(rgb_in, depth, top_k=5, camera=k, depth_is_range=is_range)  # warm
         for _ in range(max(1, repeats)):
+            t = time.perf_counter()
+            fit_table(depth, k, is_range)  # capture's set-up check (plane only, no view)
+            times_table.append(1000 * (time.perf_counter() - t))
             t = time.perf_counter()
             topdown_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
             times_view.append(1000 * (time.perf_counter() - t))
@@ -69,17 +72,20 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
                      "view": f"{view.shape[1]}×{view.shape[0]}",
                      "tilt_deg": round(view.plane.tilt_deg, 1),
                      "distance_m": round(view.plane.distance, 3),
+                     "ms_table": round(statistics.median(times_table), 1),
                      "ms_view": round(statistics.median(times_view), 1),
                      "ms_predict": round(statistics.median(times_pred), 1),
                      "ms_preprocess": round(med[0], 1), "ms_network": round(med[1], 1),
                      "ms_postprocess": round(med[2], 1)})
     md = [f"Machine: {describe_machine()}.  Weights `{weights}` (PyTorch, optimized), median "
           f"of {repeats} runs after a warm-up; *view* = deproject + plane fit + splat + fill, "
-          "*predict* = view + network on the whole view + grasps back to the frame.", "",
-          "| frame | source | view | table tilt / distance | view (ms) | predict (ms): "
-          "prep + network + post |", "|---|---|---|---|---:|---|"]
+          "*predict* = view + network on the whole view + grasps back to the frame; "
+          "*table check* = `capture`'s plane fit alone (`topdown.fit_table`).", "",
+          "| frame | source | view | table tilt / distance | table check (ms) | view (ms) | "
+          "predict (ms): prep + network + post |", "|---|---|---|---|---:|---:|---|"]
     for r in rows:
         md.append(f"| {r['frame']} | {r['source']} | {r['view']} | {r['tilt_deg']}° / "
-                  f"{r['distance_m']} m | {r['ms_view']} | **{r['ms_predict']}**: "
+                  f"{r['distance_m']} m | {r['ms_table']} | {r['ms_view']} | "
+                  f"**{r['ms_predict']}**: "
                   f"{r['ms_preprocess']} + {r['ms_network']} + {r['ms_postprocess']} |")
     return rows, "\n".join(md)
