@@ -33,6 +33,7 @@ of a camera straight above the table with the same "up".
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -60,6 +61,14 @@ def range_to_z(range_m: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     v = (np.arange(h) - intrinsics.cy) / intrinsics.fy
     norm = np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
     return (r / norm).astype(np.float32)
+
+
+def _valid_z(depth: np.ndarray, intrinsics: CameraIntrinsics, depth_is_range: bool
+             ) -> np.ndarray:
+    """z-depth (float32 m) with every reading outside 5 cm–10 m (holes, 0, NaN) set to NaN."""
+    z = range_to_z(depth, intrinsics) if depth_is_range else depth
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(z) & (z > 0.05) & (z < 10.0), z, np.nan).astype(np.float32)
 
 
 def _deproject_grid(depth: np.ndarray, k: CameraIntrinsics, stride: int = 1
@@ -126,14 +135,22 @@ def fit_table(depth: np.ndarray, intrinsics: CameraIntrinsics, depth_is_range: b
     d = np.asarray(depth, dtype=np.float32)
     if d.ndim != 2:
         raise ValueError(f"depth must be H×W, got shape {d.shape}")
-    z = range_to_z(d, intrinsics) if depth_is_range else d
-    with np.errstate(invalid="ignore"):
-        z = np.where(np.isfinite(z) & (z > 0.05) & (z < 10.0), z, np.nan).astype(np.float32)
-    pts, _, _ = _deproject_grid(z, intrinsics, max(1, int(stride)))
+    pts, _, _ = _deproject_grid(_valid_z(d, intrinsics, depth_is_range), intrinsics,
+                                max(1, int(stride)))
     if len(pts) < 100:
         raise ValueError(f"depth has only {len(pts)} valid pixels (every {stride}th): no "
                          "table to fit")
     return fit_plane(pts, bend=False)
+
+
+def table_summary(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
+                  ) -> dict[str, Any]:
+    """The JSON form of a fitted table as the camera sees it: ``distance_m`` (camera centre
+    to the plane), ``tilt_deg`` (optical axis to its normal) and ``warning``
+    (:func:`view_outside` against ``views``, else None)."""
+    return {"distance_m": round(float(plane.distance), 4),
+            "tilt_deg": round(float(plane.tilt_deg), 2),
+            "warning": view_outside(plane, views)}
 
 
 def view_outside(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
@@ -515,9 +532,7 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
         raise ValueError(f"resolution must be positive (metres per pixel), got {resolution}")
     if ground not in ("plane", "local"):
         raise ValueError(f"ground must be 'plane' or 'local', got {ground!r}")
-    z = range_to_z(d, intrinsics) if depth_is_range else d
-    with np.errstate(invalid="ignore"):
-        z = np.where(np.isfinite(z) & (z > 0.05) & (z < 10.0), z, np.nan).astype(np.float32)
+    z = _valid_z(d, intrinsics, depth_is_range)
     n_valid = int(np.isfinite(z).sum())
     if n_valid < 100:
         raise ValueError(f"depth has only {n_valid} valid pixels: cannot build the top-down "

@@ -76,16 +76,16 @@ def table_check(frame: Any) -> dict[str, Any]:
     and, where its tilt is outside what the packaged default was trained on, a ``warning``;
     ``{"error": …}`` where no table can be fitted."""
     from egagrasp.models.hub import DEFAULT_WEIGHTS, TRAINED_VIEWS
-    from egagrasp.topdown import fit_table, view_outside
+    from egagrasp.topdown import fit_table, table_summary
 
     try:
         plane = fit_table(frame.depth, frame.intrinsics)
     except ValueError as exc:
         return {"distance_m": None, "tilt_deg": None, "error": str(exc)}
-    warning = view_outside(plane, TRAINED_VIEWS[DEFAULT_WEIGHTS])
-    return {"distance_m": round(plane.distance, 4), "tilt_deg": round(plane.tilt_deg, 2),
-            "warning": None if warning is None else
-            f"{DEFAULT_WEIGHTS} (the default): {warning}"}
+    table = table_summary(plane, TRAINED_VIEWS[DEFAULT_WEIGHTS])
+    if table["warning"]:
+        table["warning"] = f"{DEFAULT_WEIGHTS} (the default): {table['warning']}"
+    return table
 
 
 def run(args: Any) -> int:

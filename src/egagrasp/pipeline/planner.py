@@ -207,12 +207,9 @@ class GraspPlanner:
         table = None
         view = getattr(pred, "view", None)
         if view is not None:
-            from egagrasp.topdown import view_outside
+            from egagrasp.topdown import table_summary
 
-            table = {"distance_m": _r(view.plane.distance, 4),
-                     "tilt_deg": _r(view.plane.tilt_deg, 2),
-                     "warning": view_outside(view.plane,
-                                             getattr(self.predictor, "trained_views", None))}
+            table = table_summary(view.plane, getattr(self.predictor, "trained_views", None))
         return Plan(out, pred, None if T is None else T.copy(), dropped,
                     1000 * (time.perf_counter() - t0), table)
 
