@@ -11,6 +11,7 @@
 #   KINDS=bowl,mug SEED=900 bash scripts/fewshot-sim.sh WORK  (only bowls and mugs)
 #   CANDIDATES=480 ...  (denser labels: 480 simulated candidate grasps per scene, not 48)
 #   TILT=75 ...  (a camera tilted 75° from vertical, beyond the default's 0–60° training range)
+#   DISTANCE=1.5 ...  (the camera 1.5 m from the table centre, beyond the default's 0.3–1 m)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=$(realpath -m "${1:-runs/fewshot-sim}")
@@ -20,9 +21,10 @@ KINDS=${KINDS:-everyday}
 SEED=${SEED:-300}
 CANDIDATES=${CANDIDATES:-48}
 TILT=${TILT:-30}
+DISTANCE=${DISTANCE:-0.8}
 mkdir -p "$WORK"
 egagrasp sim generate --out "$WORK/all" --scenes 80 --layout nonclutter --objects test \
-  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --candidates "$CANDIDATES" --tilt "$TILT" --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
+  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --candidates "$CANDIDATES" --tilt "$TILT" --distance "$DISTANCE" --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
 split() {  # name first last
   if [ ! -d "$WORK/$1" ]; then
     mkdir -p "$WORK/$1.tmp"
@@ -49,7 +51,7 @@ for n in 10 30; do
   echo "fine-tune on $n frames: $(cat "$WORK/ft$n.seconds") s wall"
   ev "$WORK/ft$n/best.pt" ft$n
 done
-SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-layout nonclutter --sim-tilt "$TILT"
+SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-layout nonclutter --sim-tilt "$TILT" --sim-distance "$DISTANCE"
      --sim-materials "$MATERIALS"
      --sim-fresh-scenes --seed 400 --attempts "$T" --no-save-frames)
 for w in default ft10; do

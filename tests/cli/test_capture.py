@@ -4,6 +4,7 @@ folder dataset."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import cv2
@@ -55,18 +56,27 @@ def test_capture_refuses_bad_options(tabletop_dir, tmp_path, capsys):
     assert "--count" in capsys.readouterr().err
     assert main(["capture", "--camera", "kinect", "--out", str(tmp_path)]) == 2
     assert "--camera" in capsys.readouterr().err
+    if importlib.util.find_spec("pybullet") is not None:
+        assert main(["capture", "--camera", "sim", "--sim-distance", "5", "--out",
+                     str(tmp_path / "far"), "--count", "1"]) == 2
+        assert "--sim-distance must be 0.2–3 m" in capsys.readouterr().err
+        assert not (tmp_path / "far").exists()
 
 
-@pytest.mark.parametrize("tilt", [30, 70])
-def test_capture_checks_where_the_table_is_on_the_first_frame(tmp_path, capsys, tilt):
-    """The simulated camera is 0.8 m from the table centre along its axis, so the table plane
-    lies 0.8·cos(tilt) m from it; beyond the default's 0–60° the user is warned."""
+@pytest.mark.parametrize("tilt,distance", [(30, 0.8), (70, 0.8), (20, 1.5)])
+def test_capture_checks_where_the_table_is_on_the_first_frame(tmp_path, capsys, tilt,
+                                                               distance):
+    """The simulated camera is ``--sim-distance`` m from the table centre along its axis, so
+    the table plane lies distance·cos(tilt) m from it; beyond the default's 0–60° of tilt the
+    user is warned."""
     pytest.importorskip("pybullet")
-    assert main(["capture", "--camera", "sim", "--sim-tilt", str(tilt), "--sim-layout",
-                 "isolated", "--count", "1", "--out", str(tmp_path / "f"), "--json"]) == 0
+    assert main(["capture", "--camera", "sim", "--sim-tilt", str(tilt), "--sim-distance",
+                 str(distance), "--sim-layout", "isolated", "--count", "1", "--out",
+                 str(tmp_path / "f"), "--json"]) == 0
     captured = capsys.readouterr()
     table = json.loads(captured.out)["table"]
     assert table["tilt_deg"] == pytest.approx(tilt, abs=1.0)
-    assert table["distance_m"] == pytest.approx(0.8 * np.cos(np.radians(tilt)), abs=0.01)
+    assert table["distance_m"] == pytest.approx(distance * np.cos(np.radians(tilt)),
+                                                abs=0.0125 * distance)
     assert (table["warning"] is not None) == (tilt > 60)
     assert ("warning: ggcnn2-dr (the default): the camera looks" in captured.err) == (tilt > 60)

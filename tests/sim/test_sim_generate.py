@@ -11,6 +11,7 @@ pytest.importorskip("pybullet")
 
 from egagrasp.data import FolderDataset  # noqa: E402
 from egagrasp.sim.generate import GenerateConfig, generate, parse_shard  # noqa: E402
+from egagrasp.topdown import fit_table  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +61,33 @@ def test_generation_resumes_and_shards(generated, tmp_path):
     assert len(list(tmp_path.rglob("*_scene.json"))) == 1
     name = next(tmp_path.rglob("*_scene.json")).name
     assert name.startswith("000001_")
+
+
+def test_a_camera_further_away_is_recorded_and_a_mixed_folder_refused(tmp_path):
+    """``distance_m`` moves the fixed camera along its axis: the scene file's pose and the
+    table depth follow it; the default distance is not written into generate.json (older
+    folders resume), another one is, and resuming with a third is refused."""
+    far = GenerateConfig(scenes=1, layout="isolated", seed=3, candidates=4, tilt_deg=20.0,
+                         distance_m=1.5)
+    generate(tmp_path / "far", far, progress=False)
+    meta = json.loads(next((tmp_path / "far").rglob("*_scene.json")).read_text())
+    T = np.array(meta["camera"]["T_world_camera"])
+    assert np.linalg.norm(T[:3, 3]) == pytest.approx(1.5, abs=1e-6)  # target: table centre
+    assert T[2, 3] == pytest.approx(1.5 * np.cos(np.radians(20.0)), abs=1e-6)
+    ds = FolderDataset(tmp_path / "far", cache=False)
+    # the table, fitted in the written depth, lies 1.5·cos(20°) m from the camera centre
+    plane = fit_table(ds.load_raw(0).depth, ds.camera(0))
+    assert plane.distance == pytest.approx(1.5 * np.cos(np.radians(20.0)), abs=0.01)
+    assert json.loads((tmp_path / "far" / "generate.json").read_text())["distance_m"] == 1.5
+    near = GenerateConfig(scenes=1, layout="isolated", seed=3, candidates=4)
+    generate(tmp_path / "near", near, progress=False)
+    assert "distance_m" not in json.loads((tmp_path / "near" / "generate.json").read_text())
+    with pytest.raises(ValueError, match="distance_m: 1.5 → 1.2"):
+        generate(tmp_path / "far", GenerateConfig(scenes=1, layout="isolated", seed=3,
+                                                  candidates=4, tilt_deg=20.0,
+                                                  distance_m=1.2), progress=False)
+    with pytest.raises(ValueError, match="distance_m"):
+        GenerateConfig(distance_m=0.05)
 
 
 def test_candidates_fit_the_gripper_as_a_tilted_camera_executes_them():

@@ -42,6 +42,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, or 'everyday' / 'all'")
     g.add_argument("--size", type=int, default=224, help="image side in pixels")
     g.add_argument("--tilt", type=float, default=0.0, help="camera tilt from vertical (deg)")
+    g.add_argument("--distance", type=float, default=0.8,
+                   help="camera distance from the table centre in m (default 0.8; e.g. 1.5 "
+                        "for a camera on the ceiling)")
     g.add_argument("--force", action="store_true",
                    help="go on in a folder generated with other settings (recorded in its "
                         "generate.json), mixing the two")
@@ -75,6 +78,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--approach", choices=("vertical", "camera"), default="vertical")
     b.add_argument("--size", type=int, default=224)
     b.add_argument("--tilt", type=float, default=0.0, help="camera tilt from vertical (deg)")
+    b.add_argument("--distance", type=float, default=0.8,
+                   help="camera distance from the table centre in m (default 0.8)")
     b.add_argument("--renderer", choices=("auto", "tiny", "egl"), default="auto",
                    help="auto: TinyRenderer up to 320 px, EGL above (if it loads)")
     b.add_argument("--device", default="cpu", help="torch device of the network")
@@ -116,7 +121,8 @@ def _generate(args) -> int:
     config = GenerateConfig(scenes=args.scenes, layout=args.layout, objects=args.objects,
                             seed=args.seed, candidates=args.candidates, size=args.size,
                             materials=_materials(args.materials), n_objects=args.n_objects,
-                            tilt_deg=args.tilt, renderer=args.renderer, domain=args.domain,
+                            tilt_deg=args.tilt, distance_m=args.distance,
+                            renderer=args.renderer, domain=args.domain,
                             kinds=_kinds(args.kinds))
     s = generate(args.out, config, workers=args.workers, shard=args.shard,
                  progress=not args.no_progress, force=args.force)
@@ -173,8 +179,8 @@ def _benchmark(args) -> int:
                              materials=_materials(args.materials), trials=args.trials,
                              seed=args.seed, objects=args.objects, n_objects=args.n_objects,
                              depth=args.depth, approach=args.approach, size=args.size,
-                             tilt_deg=args.tilt, renderer=args.renderer,
-                             kinds=_kinds(args.kinds))
+                             tilt_deg=args.tilt, distance_m=args.distance,
+                             renderer=args.renderer, kinds=_kinds(args.kinds))
     log = args.log or (os.path.join(args.save_dir, "trials.jsonl") if args.save_dir else None)
     rows = run_benchmark(config, policy=policy, log=log, save_dir=args.save_dir,
                          progress=not args.no_progress and not args.json)

@@ -42,7 +42,8 @@ class SimCell:
         seed, index: scene seeds (scene ``index`` of run ``seed``; the next scene is index+1).
         split: object split (``test`` objects by default: unseen in training).
         intrinsics: camera intrinsics (default: the simulator's 224² camera).
-        tilt_deg: camera tilt from straight down (0.8 m from the table centre).
+        tilt_deg: camera tilt from straight down.
+        distance_m: the camera's distance from the table centre (default 0.8 m).
         materials: object materials to draw from (``opaque``, ``transparent``, ``specular``).
         kinds: object kinds scenes draw from (:data:`egagrasp.sim.scenes.KINDS`, the
             everyday ones of :mod:`egagrasp.sim.objects`); default the simulator's default.
@@ -53,18 +54,20 @@ class SimCell:
     def __init__(self, layout: str = "clutter", seed: int = 0, index: int = 0,
                  split: str = "test", intrinsics: CameraIntrinsics | None = None,
                  tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",),
-                 kinds: tuple[str, ...] | None = None, fresh_scenes: bool = False) -> None:
-        from egagrasp.sim.camera import SimCamera, default_pose
+                 kinds: tuple[str, ...] | None = None, fresh_scenes: bool = False,
+                 distance_m: float = 0.8) -> None:
+        from egagrasp.sim.camera import SimCamera, check_distance, default_pose
         from egagrasp.sim.gripper import GripperParams
         from egagrasp.sim.world import World
 
+        distance = check_distance(distance_m, "--sim-distance")  # before a World exists
         self.layout, self.seed, self.index, self.split = layout, int(seed), int(index), split
         self.materials = tuple(materials)
         self.kinds = None if kinds is None else tuple(kinds)
         self.fresh_scenes = bool(fresh_scenes)
         self._frames = 0
         self.world = World()
-        self.camera = SimCamera(intrinsics, default_pose(0.8, tilt_deg))
+        self.camera = SimCamera(intrinsics, default_pose(distance, tilt_deg))
         self.gripper_params = GripperParams()
         self.gripper: Any = None
         self.scene: Any = None

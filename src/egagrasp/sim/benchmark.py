@@ -45,6 +45,8 @@ class BenchmarkConfig:
     approach: str = "vertical"
     size: int = 224
     tilt_deg: float = 0.0
+    #: the camera's distance from the table centre (m)
+    distance_m: float = 0.8
     oracle_candidates: int = 48
     renderer: str = "auto"
     #: object kinds scenes draw from (default: :data:`.scenes.KINDS`)
@@ -120,7 +122,7 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
     rows: list[dict] = []
     intrinsics = default_intrinsics(config.size)
     world = World(egl=wants_egl(config.renderer, intrinsics))
-    camera = SimCamera(intrinsics, default_pose(tilt_deg=config.tilt_deg),
+    camera = SimCamera(intrinsics, default_pose(config.distance_m, config.tilt_deg),
                        renderer=config.renderer)
     try:
         label = progress if isinstance(progress, str) else f"sim benchmark {name}"

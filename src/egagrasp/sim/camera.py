@@ -57,6 +57,16 @@ def wants_egl(renderer: str, intrinsics: CameraIntrinsics) -> bool:
                                  max(intrinsics.width, intrinsics.height) > EGL_FROM_PX)
 
 
+def check_distance(distance: float, name: str = "distance_m") -> float:
+    """``distance`` (m, camera to the table centre) if the simulated cell can use it (0.2–3 m),
+    else a ValueError naming ``name``."""
+    d = float(distance)
+    if not 0.2 <= d <= 3.0:
+        raise ValueError(f"{name} must be 0.2–3 m (the camera from the table centre), got "
+                         f"{distance!r}")
+    return d
+
+
 def default_pose(distance: float = 0.8, tilt_deg: float = 0.0,
                  azimuth_deg: float = 0.0) -> np.ndarray:
     """``T_world_camera``: ``distance`` m from the table centre, tilted ``tilt_deg``."""

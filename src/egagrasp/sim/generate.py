@@ -57,14 +57,19 @@ class GenerateConfig:
     n_objects: int | None = None
     approach: str = "vertical"
     tilt_deg: float = 0.0
+    #: the fixed camera's distance from the table centre (m)
+    distance_m: float = 0.8
     renderer: str = "auto"
-    #: ``fixed`` = the one camera above the table (``size``, ``tilt_deg``); ``random`` = domain
+    #: ``fixed`` = the one camera above the table (``size``, ``tilt_deg``, ``distance_m``); ``random`` = domain
     #: randomisation per scene (:mod:`.domain`: camera, view, light, textures, sensor)
     domain: str = "fixed"
     #: object kinds scenes draw from (:data:`.scenes.KINDS`, :data:`.scenes.EVERYDAY_KINDS`)
     kinds: tuple[str, ...] = KINDS
 
     def __post_init__(self) -> None:
+        from .camera import check_distance
+
+        check_distance(self.distance_m)
         if self.domain not in ("fixed", "random"):
             raise ValueError(f"domain must be 'fixed' or 'random', got {self.domain!r}")
 
@@ -96,9 +101,10 @@ _atomic_bytes = atomic_write_bytes
 _WORKER: dict = {}
 
 
-def _worker_sim(size: int, tilt_deg: float, renderer: str = "auto", domain: str = "fixed"):
+def _worker_sim(size: int, tilt_deg: float, renderer: str = "auto", domain: str = "fixed",
+                distance_m: float = 0.8):
     """The process's World and camera (created once per worker process)."""
-    key = (size, tilt_deg, renderer, domain, os.getpid())  # a forked child never reuses a client
+    key = (size, tilt_deg, distance_m, renderer, domain, os.getpid())  # a forked child never reuses a client
     if _WORKER.get("key") != key:
         from .camera import SimCamera, default_intrinsics, default_pose, wants_egl
         from .world import World
@@ -108,7 +114,7 @@ def _worker_sim(size: int, tilt_deg: float, renderer: str = "auto", domain: str 
         k = default_intrinsics(size)
         egl = wants_egl(renderer, k) and not (domain == "random" and renderer == "auto")
         _WORKER.update(key=key, world=World(egl=egl),
-                       camera=SimCamera(k, default_pose(tilt_deg=tilt_deg), renderer=renderer))
+                       camera=SimCamera(k, default_pose(distance_m, tilt_deg), renderer=renderer))
     return _WORKER["world"], _WORKER["camera"]
 
 
@@ -120,7 +126,8 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
 
     t0 = time.perf_counter()
     plan = config.plan(index)
-    world, camera = _worker_sim(config.size, config.tilt_deg, config.renderer, config.domain)
+    world, camera = _worker_sim(config.size, config.tilt_deg, config.renderer, config.domain,
+                                config.distance_m)
     scene = build_scene(world, plan)
     gripper = Gripper(world)
     domain = None
@@ -266,9 +273,11 @@ SETTINGS = "generate.json"
 
 def settings_of(config: GenerateConfig) -> dict:
     """The settings that decide what a scene looks like (all but the number of scenes)."""
-    # the default kinds are left out, so folders made before ``kinds`` existed still resume
+    # the default kinds and distance are left out, so folders made before they existed
+    # still resume
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()
-            if k != "scenes" and not (k == "kinds" and tuple(v) == KINDS)}
+            if k != "scenes" and not (k == "kinds" and tuple(v) == KINDS)
+            and not (k == "distance_m" and v == 0.8)}
 
 
 def check_settings(root: Path, config: GenerateConfig, force: bool = False) -> None:
