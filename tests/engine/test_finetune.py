@@ -17,6 +17,7 @@ from egagrasp.engine.config import ConfigError, TrainConfig
 from egagrasp.engine.evaluate import evaluate
 from egagrasp.engine.finetune import FEW_SHOT_DEFAULTS, cross_validate, summary_lines
 from egagrasp.engine.train import encoder_parameters, init_config, split_indices, train
+from egagrasp.grasp.metric import mcnemar_exact
 from egagrasp.models.registry import available
 from egagrasp.preprocessing import Preprocessing
 
@@ -83,6 +84,23 @@ def test_cross_validation_scores_every_frame_once_before_and_after(cornell_root,
     assert report["before"]["correct"] == evaluate(net, ds).correct
     saved = json.loads((tmp_path / "cv" / "cv.json").read_text())
     assert saved["after"] == report["after"]
+    # the paired counts: every frame scored by the starting weights and by its fold's
+    # fine-tune, independently here
+    hit_before = {int(r["index"]): bool(r["correct"]) for r in evaluate(net, ds).items}
+    hit_after = {}
+    for f in report["folds"]:
+        tuned = models.load(Path(f["run"]) / "best.pt")
+        for r in evaluate(tuned, ds, f["images"]).items:
+            hit_after[int(r["index"])] = bool(r["correct"])
+    gained = sorted(i for i in range(10) if hit_after[i] and not hit_before[i])
+    lost = sorted(i for i in range(10) if hit_before[i] and not hit_after[i])
+    assert sorted(i for f in report["folds"] for i in f["gained"]) == gained
+    assert sorted(i for f in report["folds"] for i in f["lost"]) == lost
+    assert report["paired"]["gained"] - report["paired"]["lost"] == \
+        report["after"]["correct"] - report["before"]["correct"]
+    assert report["paired"]["p_mcnemar"] == mcnemar_exact(len(gained), len(lost))
+    assert f"{len(gained)} gained, {len(lost)} lost (exact McNemar p =" in \
+        summary_lines(report)[3]
     # Cornell's Kinect looks at its table 51–56° from straight down: inside the default's
     # 0–60°, so no frame is counted as outside it
     tilts = [t for f in report["folds"] for t in f["tilt_deg"]]

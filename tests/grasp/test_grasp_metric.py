@@ -76,3 +76,19 @@ def test_batch_with_top_k():
                                   [False, False, False])
     with pytest.raises(ValueError):
         rectangle_metric_batch(preds, gts[:2])
+
+
+def test_mcnemar_exact_against_hand_worked_cases_and_the_binomial_test():
+    from scipy.stats import binomtest
+
+    from egagrasp.grasp.metric import mcnemar_exact
+
+    # 7 gained, 0 lost: both tails of 7 coin flips all one way, 2 · (1/2)^7
+    assert mcnemar_exact(7, 0) == pytest.approx(2 / 128)
+    # 1 gained, 4 lost: 2 · (C(5,0) + C(5,1)) / 2^5 = 12/32
+    assert mcnemar_exact(1, 4) == pytest.approx(12 / 32)
+    assert mcnemar_exact(3, 3) == 1.0 and mcnemar_exact(0, 0) == 1.0
+    for b, c in [(33, 15), (48, 21), (34, 23), (2, 8), (0, 12)]:
+        assert mcnemar_exact(b, c) == pytest.approx(binomtest(b, b + c, 0.5).pvalue, rel=1e-9)
+    with pytest.raises(ValueError, match="≥ 0"):
+        mcnemar_exact(-1, 2)

@@ -5,7 +5,7 @@ With fewer than about 50 labelled frames one held-out split says little, so
 resumable run ``OUT/fold_K``), scores every held-out frame once with the fine-tuned weights
 *and* with the starting weights (the same frames, the same real-camera path as ``egagrasp
 evaluate``), and pools the folds: accuracy before and after, each with its 95 % Wilson
-interval, and the frames that changed.  ``final=True`` then trains on every frame
+interval, and the frames that changed (gained, lost, exact McNemar p).  ``final=True`` then trains on every frame
 (``OUT/final/best.pt``: the model to use).  The report is ``OUT/cv.json``.
 """
 
@@ -45,15 +45,16 @@ def _pooled(correct: int, total: int) -> dict[str, Any]:
             "accuracy": correct / total if total else None, "ci95": [lo, hi]}
 
 
-def _before(cfg: TrainConfig, test_idx: list[int]) -> dict[str, Any]:
-    """The starting weights on the held-out frames of one fold."""
+def _scored(cfg: TrainConfig, weights: str, test_idx: list[int]) -> dict[str, Any]:
+    """``weights`` (the starting ones, or a fold's fine-tune) on the held-out frames of one
+    fold: counts, each frame's hit, its fitted tilt."""
     from egagrasp import models
     from egagrasp.data import open_dataset
     from egagrasp.preprocessing import Preprocessing
 
     from .evaluate import evaluate
 
-    model = models.load(cfg.init)
+    model = models.load(weights)
     prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
     opts = dict(cfg.dataset_options)
     if cfg.cache_dir:
@@ -61,7 +62,7 @@ def _before(cfg: TrainConfig, test_idx: list[int]) -> dict[str, Any]:
     ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
     res = evaluate(model, ds, test_idx, top_k=cfg.top_k)
     return {"correct": res.correct, "total": res.total,
-            "items": [bool(r.get("correct")) for r in res.items],
+            "hits": {int(r["index"]): bool(r.get("correct")) for r in res.items},
             "tilt_deg": [r.get("tilt_deg") for r in res.items],
             "views_outside": res.views_outside}
 
@@ -92,11 +93,17 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         results = json.loads((run / "results.json").read_text())
         test = results.get("test") or {}
         test_idx = [int(i) for i in test.get("images", [])]
-        before = _before(cfg, test_idx)
+        before = _scored(cfg, cfg.init, test_idx)
+        after = _scored(cfg, os.fspath(run / "best.pt"), test_idx)
         row = {"fold": fold, "run": os.fspath(run), "images": test_idx,
                "after": {"correct": int(test.get("correct", 0)),
                          "total": int(test.get("total", 0))},
                "before": {"correct": before["correct"], "total": before["total"]},
+               # the frames that changed, for the paired test (the same frames, both weights)
+               "gained": [i for i in test_idx
+                          if after["hits"].get(i) and before["hits"].get(i) is False],
+               "lost": [i for i in test_idx
+                        if before["hits"].get(i) and after["hits"].get(i) is False],
                "tilt_deg": before["tilt_deg"], "views_outside": before["views_outside"]}
         folds.append(row)
         log(f"fold {fold + 1}/{k}: before {row['before']['correct']}/{row['before']['total']}, "
@@ -109,6 +116,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         "init": cfg.init, "dataset": cfg.dataset, "root": cfg.root, "k": int(k),
         "frames": a_n, "before": _pooled(b_c, b_n), "after": _pooled(a_c, a_n),
         "gain_points": (100 * (a_c / a_n - b_c / b_n)) if a_n and b_n else None,
+        "paired": _paired(folds),
         "folds": folds,
         # held-out frames seen beyond the tilts the starting model was trained on (counted by
         # its evaluation): their rectangle accuracies say little about grasping
@@ -130,6 +138,17 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
     return report
 
 
+def _paired(folds: list[dict[str, Any]]) -> dict[str, Any]:
+    """Frames gained and lost over all folds and their exact McNemar p: with few frames the
+    two accuracies' intervals overlap even for a real gain; the paired test counts only the
+    frames that changed."""
+    from egagrasp.grasp.metric import mcnemar_exact
+
+    gained = sum(len(f["gained"]) for f in folds)
+    lost = sum(len(f["lost"]) for f in folds)
+    return {"gained": gained, "lost": lost, "p_mcnemar": mcnemar_exact(gained, lost)}
+
+
 def summary_lines(report: dict[str, Any]) -> list[str]:
     """The report as the lines ``train --cross-validate`` prints."""
     from egagrasp.grasp.metric import accuracy_text
@@ -140,7 +159,10 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
              f"  before fine-tuning ({report['init']}): {accuracy_text(b['correct'], b['total'])}",
              f"  after fine-tuning:  {accuracy_text(a['correct'], a['total'])}"]
     if report.get("gain_points") is not None:
-        lines.append(f"  gain {report['gain_points']:+.1f} points")
+        pair = report.get("paired")
+        lines.append(f"  gain {report['gain_points']:+.1f} points" + (
+            "" if not pair else f"; paired over frames: {pair['gained']} gained, "
+            f"{pair['lost']} lost (exact McNemar p = {pair['p_mcnemar']:.3g})"))
     if report.get("views_outside"):
         lines.append(f"  warning: {report['views_outside']} of {report['frames']} held-out "
                      f"frame(s) are seen from a camera tilted beyond the range "

@@ -117,6 +117,20 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def mcnemar_exact(gained: int, lost: int) -> float:
+    """Two-sided exact McNemar p of a paired before/after comparison: of the
+    ``gained + lost`` items that changed, how unlikely a split at least this uneven is when
+    either direction is a coin flip (the binomial test at ½; 1.0 when nothing changed)."""
+    b, c = int(gained), int(lost)
+    if b < 0 or c < 0:
+        raise ValueError(f"mcnemar_exact: counts must be ≥ 0, got {gained}, {lost}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1))
+    return min(1.0, 2.0 * tail / 2.0 ** n)
+
+
 def accuracy_text(correct: int, total: int, digits: int = 1) -> str:
     """``62.5 % (5/8; 95 % CI 30.6–86.3 %)``: an accuracy with its count and Wilson interval,
     the way ``egagrasp train`` and ``egagrasp evaluate`` print it."""
