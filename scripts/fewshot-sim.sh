@@ -34,8 +34,8 @@ split() {  # name first last
 }
 split train10 1 10; split train30 1 30; split test 41 80
 ev() {  # weights name
-  [ -f "$WORK/eval-$2.json" ] || egagrasp evaluate --dataset folder --root "$WORK/test" \
-    --depth stereo --weights "$1" --json > "$WORK/eval-$2.json"
+  [ -f "$WORK/items-$2.json" ] || egagrasp evaluate --dataset folder --root "$WORK/test" \
+    --depth stereo --weights "$1" --save "$WORK/items-$2.json" --json > "$WORK/eval-$2.json"
   python -c "import json,sys; d=json.load(open(sys.argv[1])); print(sys.argv[2], d['correct'], '/', d['total'])" \
     "$WORK/eval-$2.json" "$2"
 }
@@ -50,6 +50,7 @@ for n in 10 30; do
   fi
   echo "fine-tune on $n frames: $(cat "$WORK/ft$n.seconds") s wall"
   ev "$WORK/ft$n/best.pt" ft$n
+  python scripts/paired.py "$WORK/items-default.json" "$WORK/items-ft$n.json"
 done
 SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-layout nonclutter --sim-tilt "$TILT" --sim-distance "$DISTANCE"
      --sim-materials "$MATERIALS"
@@ -61,3 +62,4 @@ for w in default ft10; do
   python -c "import json,sys; s=json.load(open(sys.argv[1])); print(sys.argv[2], 'sim success', s['outcomes']['success'], '/', s['attempts'])" \
     "$WORK/sim-$w/summary.json" "$w"
 done
+python scripts/paired.py "$WORK/sim-default" "$WORK/sim-ft10"

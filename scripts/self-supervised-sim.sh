@@ -55,3 +55,4 @@ print(f"{sys.argv[2]:>6}: success {accuracy_text(o['success'], s['attempts'])} o
       f"(no grasp found {o['no_grasp']})")
 PY
 done
+python scripts/paired.py "$WORK/test-before" "$WORK/test-after"
