@@ -10,7 +10,8 @@
 # Every step skips what is done, so rerunning continues.  Usage:
 #   bash scripts/self-supervised-sim.sh [WORKDIR] [COLLECT_ATTEMPTS] [TEST_ATTEMPTS]
 # Environment: KINDS (object kinds, default everyday), TILT (camera tilt °, default 0),
-#   EXPLORE (the collection's --explore probability, default 0).
+#   EXPLORE (the collection's --explore probability, default 0), DISTANCE (the camera's
+#   distance from the table centre, m, default 0.8).
 #   KINDS=bowl,mug TILT=30 EXPLORE=0.3 bash scripts/self-supervised-sim.sh WORK 600 200
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,7 +21,9 @@ T=${3:-200}
 KINDS=${KINDS:-everyday}
 TILT=${TILT:-0}
 EXPLORE=${EXPLORE:-0}
-SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-tilt "$TILT" --sim-layout nonclutter
+DISTANCE=${DISTANCE:-0.8}
+SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-tilt "$TILT" --sim-distance "$DISTANCE"
+     --sim-layout nonclutter
      --sim-fresh-scenes)
 mkdir -p "$WORK"
 if [ ! -f "$WORK/collect/summary.json" ]; then
