@@ -70,6 +70,11 @@ def test_cli_benchmark_and_generate_smoke(tmp_path, capsys):
                               "--weights", str(tmp_path / "missing.pt")])
     with pytest.raises(ValueError, match="missing.pt"):
         args.func(args)
+    args = parser.parse_args(["sim", "benchmark", "--policy", "random", "--distance", "4",
+                              "--log", str(tmp_path / "far" / "rows.jsonl")])
+    with pytest.raises(ValueError, match="--distance must be 0.2–3 m"):
+        args.func(args)
+    assert not (tmp_path / "far").exists()  # refused before anything is written
 
 
 def test_model_policy_through_predictor(world):

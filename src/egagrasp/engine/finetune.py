@@ -5,8 +5,9 @@ With fewer than about 50 labelled frames one held-out split says little, so
 resumable run ``OUT/fold_K``), scores every held-out frame once with the fine-tuned weights
 *and* with the starting weights (the same frames, the same real-camera path as ``egagrasp
 evaluate``), and pools the folds: accuracy before and after, each with its 95 % Wilson
-interval, and the frames that changed (gained, lost, exact McNemar p).  ``final=True`` then trains on every frame
-(``OUT/final/best.pt``: the model to use).  The report is ``OUT/cv.json``.
+interval, and the frames that changed (gained, lost, exact McNemar p).  ``final=True`` then
+trains on every frame (``OUT/final/best.pt``: the model to use).  The report is
+``OUT/cv.json``.
 """
 
 from __future__ import annotations

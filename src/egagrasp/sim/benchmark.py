@@ -103,13 +103,14 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
     pybullet()  # an install hint when it is missing; its import banner silenced
     from tqdm import tqdm
 
-    from .camera import SimCamera, default_intrinsics, default_pose, wants_egl
+    from .camera import SimCamera, check_distance, default_intrinsics, default_pose, wants_egl
     from .gripper import Gripper, attempt_grasp
     from .scenes import build_scene, plan_scene
     from .world import World
 
     if config.depth not in ("stereo", "perfect"):
         raise ValueError(f"depth must be 'stereo' or 'perfect', got {config.depth!r}")
+    check_distance(config.distance_m, "--distance")
     factory = (lambda *a: policy) if policy is not None else _baseline_factory(config)
     name = getattr(policy, "name", "model") if policy is not None else config.policy
     save = Path(save_dir) if save_dir else None
