@@ -11,7 +11,9 @@
 #   bash scripts/self-supervised-sim.sh [WORKDIR] [COLLECT_ATTEMPTS] [TEST_ATTEMPTS]
 # Environment: KINDS (object kinds, default everyday), TILT (camera tilt °, default 0),
 #   EXPLORE (the collection's --explore probability, default 0), DISTANCE (the camera's
-#   distance from the table centre, m, default 0.8).
+#   distance from the table centre, m, default 0.8), ROUNDS (default 1; round k ≥ 2 collects
+#   COLLECT_ATTEMPTS more with round k−1's model, seed 100+k−1, and trains from ggcnn2-dr on
+#   every round's attempts: WORK/r<k>-collect, -frames, -train, -test).
 #   KINDS=bowl,mug TILT=30 EXPLORE=0.3 bash scripts/self-supervised-sim.sh WORK 600 200
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -59,3 +61,33 @@ print(f"{sys.argv[2]:>6}: success {accuracy_text(o['success'], s['attempts'])} o
 PY
 done
 python scripts/paired.py "$WORK/test-before" "$WORK/test-after"
+ROUNDS=${ROUNDS:-1}
+prev="$WORK/train/best.pt"; runs=("$WORK/collect")
+for ((k = 2; k <= ROUNDS; k++)); do
+  R="$WORK/r$k"
+  if [ ! -f "$R-collect/summary.json" ]; then
+    rm -rf "$R-collect"
+    egagrasp run "${SIM[@]}" --seed $((100 + k - 1)) --attempts "$N" --explore "$EXPLORE" \
+      --weights "$prev" --run-dir "$R-collect" > "$R-collect.log" 2>&1
+  fi
+  runs+=("$R-collect")
+  [ -f "$R-frames/camera.json" ] || egagrasp data from-runs "${runs[@]}" --out "$R-frames" \
+    > "$R-convert.log" 2>&1
+  if [ ! -f "$R-train/results.json" ]; then
+    if [ -f "$R-train/last.pt" ]; then
+      egagrasp train --resume "$R-train" --no-progress >> "$R-train.log" 2>&1
+    else
+      egagrasp train --dataset folder --root "$R-frames" --init ggcnn2-dr --folds 1 \
+        --epochs 20 --lr 3e-4 --freeze-encoder-epochs 10 --out "$R-train" --no-progress \
+        --no-tensorboard >> "$R-train.log" 2>&1
+    fi
+  fi
+  if [ ! -f "$R-test/summary.json" ]; then
+    rm -rf "$R-test"
+    egagrasp run "${SIM[@]}" --seed 200 --attempts "$T" --weights "$R-train/best.pt" \
+      --run-dir "$R-test" --no-save-frames > "$R-test.log" 2>&1
+  fi
+  echo "round $k ($(python -c "import json,sys; print(json.load(open(sys.argv[1]))['outcomes']['success'])" "$R-collect/summary.json") successes while collecting):"
+  python scripts/paired.py "$WORK/test-before" "$R-test"
+  prev="$R-train/best.pt"
+done
