@@ -12,6 +12,7 @@
 #   CANDIDATES=480 ...  (denser labels: 480 simulated candidate grasps per scene, not 48)
 #   TILT=75 ...  (a camera tilted 75° from vertical, beyond the default's 0–60° training range)
 #   DISTANCE=1.5 ...  (the camera 1.5 m from the table centre, beyond the default's 0.3–1 m)
+#   N_OBJECTS=1 ...  (objects per scene; default the non-clutter layout's 4)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=$(realpath -m "${1:-runs/fewshot-sim}")
@@ -22,9 +23,10 @@ SEED=${SEED:-300}
 CANDIDATES=${CANDIDATES:-48}
 TILT=${TILT:-30}
 DISTANCE=${DISTANCE:-0.8}
+N_OBJECTS=${N_OBJECTS:-}
 mkdir -p "$WORK"
 egagrasp sim generate --out "$WORK/all" --scenes 80 --layout nonclutter --objects test \
-  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --candidates "$CANDIDATES" --tilt "$TILT" --distance "$DISTANCE" --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
+  --kinds "$KINDS" --materials "$MATERIALS" --seed "$SEED" --candidates "$CANDIDATES" --tilt "$TILT" --distance "$DISTANCE" ${N_OBJECTS:+--n-objects "$N_OBJECTS"} --workers 2 --no-progress --json > "$WORK/gen.log" 2>&1
 split() {  # name first last
   if [ ! -d "$WORK/$1" ]; then
     mkdir -p "$WORK/$1.tmp"
@@ -53,6 +55,7 @@ for n in 10 30; do
   python scripts/paired.py "$WORK/items-default.json" "$WORK/items-ft$n.json"
 done
 SIM=(--camera sim --robot sim --sim-kinds "$KINDS" --sim-layout nonclutter --sim-tilt "$TILT" --sim-distance "$DISTANCE"
+     ${N_OBJECTS:+--sim-n-objects "$N_OBJECTS"}
      --sim-materials "$MATERIALS"
      --sim-fresh-scenes --seed 400 --attempts "$T" --no-save-frames)
 for w in default ft10; do

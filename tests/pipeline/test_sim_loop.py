@@ -32,3 +32,18 @@ def test_sim_grasp_and_place(tmp_path, height_predictor):
         assert row["sim_result"]["success"] == (row["outcome"] == "success")
         assert row["frame_source"].startswith("sim scene")
         assert row["tcp_poses"]["grasp"][2] >= robot.limits.floor_z - 1e-9
+
+
+def test_sim_cell_scenes_hold_the_asked_number_of_objects():
+    """``n_objects`` (``--sim-n-objects``) overrides the layout's count in every new scene's
+    plan; without it a non-clutter scene places its 4 (one may fall off and be dropped, so the
+    plan is counted, not the bodies left)."""
+    for n, want in ((2, 2), (None, 4)):
+        cell = SimCell(layout="nonclutter", seed=3, n_objects=n, fresh_scenes=True)
+        try:
+            counts = [len(cell.scene.plan.objects)]
+            cell.new_scene()
+            counts.append(len(cell.scene.plan.objects))
+        finally:
+            cell.close()
+        assert counts == [want, want]

@@ -86,6 +86,8 @@ def add_sim_cell_arguments(p: argparse.ArgumentParser) -> None:
                    help="simulated camera tilt from looking straight down (degrees)")
     p.add_argument("--sim-distance", type=float, default=0.8,
                    help="simulated camera's distance from the table centre in m (default 0.8)")
+    p.add_argument("--sim-n-objects", type=int, default=None,
+                   help="objects per simulated scene (default: the layout's, 1 / 4 / 5)")
     p.add_argument("--sim-fresh-scenes", action="store_true",
                    help="a new scene for every attempt (independent trials, to measure a "
                         "success rate) instead of clearing the table first")
@@ -99,7 +101,7 @@ def open_sim_cell(args: Any) -> Any:
     kinds = _kinds(args.sim_kinds) if args.sim_kinds else None
     return SimCell(layout=args.sim_layout, seed=args.seed, split=args.sim_split, kinds=kinds,
                    fresh_scenes=args.sim_fresh_scenes, tilt_deg=args.sim_tilt,
-                   distance_m=args.sim_distance,
+                   distance_m=args.sim_distance, n_objects=args.sim_n_objects,
                    materials=_materials(args.sim_materials))
 
 

@@ -44,6 +44,7 @@ class SimCell:
         intrinsics: camera intrinsics (default: the simulator's 224² camera).
         tilt_deg: camera tilt from straight down.
         distance_m: the camera's distance from the table centre (default 0.8 m).
+        n_objects: objects per scene (default: the layout's, 1 / 4 / 5).
         materials: object materials to draw from (``opaque``, ``transparent``, ``specular``).
         kinds: object kinds scenes draw from (:data:`egagrasp.sim.scenes.KINDS`, the
             everyday ones of :mod:`egagrasp.sim.objects`); default the simulator's default.
@@ -55,7 +56,7 @@ class SimCell:
                  split: str = "test", intrinsics: CameraIntrinsics | None = None,
                  tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",),
                  kinds: tuple[str, ...] | None = None, fresh_scenes: bool = False,
-                 distance_m: float = 0.8) -> None:
+                 distance_m: float = 0.8, n_objects: int | None = None) -> None:
         from egagrasp.sim.camera import SimCamera, check_distance, default_pose
         from egagrasp.sim.gripper import GripperParams
         from egagrasp.sim.world import World
@@ -65,6 +66,7 @@ class SimCell:
         self.materials = tuple(materials)
         self.kinds = None if kinds is None else tuple(kinds)
         self.fresh_scenes = bool(fresh_scenes)
+        self.n_objects = None if n_objects is None else int(n_objects)
         self._frames = 0
         self.world = World()
         self.camera = SimCamera(intrinsics, default_pose(distance, tilt_deg))
@@ -89,7 +91,7 @@ class SimCell:
         from egagrasp.sim.scenes import build_scene, plan_scene
 
         extra = {} if self.kinds is None else {"kinds": self.kinds}
-        plan = plan_scene(self.index, self.seed, self.layout, self.split,
+        plan = plan_scene(self.index, self.seed, self.layout, self.split, self.n_objects,
                           materials=self.materials, **extra)
         self.scene = build_scene(self.world, plan)
         # World.reset removes every body: the gripper is rebuilt with each scene
