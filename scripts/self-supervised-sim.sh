@@ -36,22 +36,28 @@ fi
 if [ ! -f "$WORK/frames/camera.json" ]; then
   egagrasp data from-runs "$WORK/collect" --out "$WORK/frames" > "$WORK/convert.log" 2>&1
 fi
-if [ ! -f "$WORK/train/results.json" ]; then
-  if [ -f "$WORK/train/last.pt" ]; then
-    egagrasp train --resume "$WORK/train" --no-progress >> "$WORK/train.log" 2>&1
-  else
-    egagrasp train --dataset folder --root "$WORK/frames" --init ggcnn2-dr --folds 1 \
-      --epochs 20 --lr 3e-4 --freeze-encoder-epochs 10 --out "$WORK/train" --no-progress \
-      --no-tensorboard >> "$WORK/train.log" 2>&1
+train_on() {  # FRAMES OUT: fine-tune ggcnn2-dr on FRAMES (resumes an interrupted run)
+  if [ ! -f "$2/results.json" ]; then
+    if [ -f "$2/last.pt" ]; then
+      egagrasp train --resume "$2" --no-progress >> "$2.log" 2>&1
+    else
+      egagrasp train --dataset folder --root "$1" --init ggcnn2-dr --folds 1 \
+        --epochs 20 --lr 3e-4 --freeze-encoder-epochs 10 --out "$2" --no-progress \
+        --no-tensorboard >> "$2.log" 2>&1
+    fi
   fi
-fi
+}
+test_on() {  # WEIGHTS DIR: T attempts on the held-out scenes (seed 200)
+  if [ ! -f "$2/summary.json" ]; then
+    rm -rf "$2"
+    egagrasp run "${SIM[@]}" --seed 200 --attempts "$T" --weights "$1" \
+      --run-dir "$2" --no-save-frames > "$2.log" 2>&1
+  fi
+}
+train_on "$WORK/frames" "$WORK/train"
 for w in before after; do
-  if [ ! -f "$WORK/test-$w/summary.json" ]; then
-    rm -rf "$WORK/test-$w"
-    weights=ggcnn2-dr; [ $w = after ] && weights="$WORK/train/best.pt"
-    egagrasp run "${SIM[@]}" --seed 200 --attempts "$T" --weights "$weights" \
-      --run-dir "$WORK/test-$w" --no-save-frames > "$WORK/test-$w.log" 2>&1
-  fi
+  weights=ggcnn2-dr; [ $w = after ] && weights="$WORK/train/best.pt"
+  test_on "$weights" "$WORK/test-$w"
   python - "$WORK/test-$w/summary.json" "$w" <<'PY'
 import json, sys
 from egagrasp.grasp.metric import accuracy_text
@@ -73,20 +79,8 @@ for ((k = 2; k <= ROUNDS; k++)); do
   runs+=("$R-collect")
   [ -f "$R-frames/camera.json" ] || egagrasp data from-runs "${runs[@]}" --out "$R-frames" \
     > "$R-convert.log" 2>&1
-  if [ ! -f "$R-train/results.json" ]; then
-    if [ -f "$R-train/last.pt" ]; then
-      egagrasp train --resume "$R-train" --no-progress >> "$R-train.log" 2>&1
-    else
-      egagrasp train --dataset folder --root "$R-frames" --init ggcnn2-dr --folds 1 \
-        --epochs 20 --lr 3e-4 --freeze-encoder-epochs 10 --out "$R-train" --no-progress \
-        --no-tensorboard >> "$R-train.log" 2>&1
-    fi
-  fi
-  if [ ! -f "$R-test/summary.json" ]; then
-    rm -rf "$R-test"
-    egagrasp run "${SIM[@]}" --seed 200 --attempts "$T" --weights "$R-train/best.pt" \
-      --run-dir "$R-test" --no-save-frames > "$R-test.log" 2>&1
-  fi
+  train_on "$R-frames" "$R-train"
+  test_on "$R-train/best.pt" "$R-test"
   echo "round $k ($(python -c "import json,sys; print(json.load(open(sys.argv[1]))['outcomes']['success'])" "$R-collect/summary.json") successes while collecting):"
   python scripts/paired.py "$WORK/test-before" "$R-test"
   prev="$R-train/best.pt"
