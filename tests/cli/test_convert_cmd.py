@@ -4,18 +4,17 @@ and a malicious pickle refused in one line without running."""
 
 from __future__ import annotations
 
-import copy
+import importlib.util
+import json
 import os
 import sys
-import types
+from pathlib import Path
 
 import pytest
 import torch
-from torch import nn
 
 from egagrasp import models
 from egagrasp.cli.main import build_parser, iter_commands, main
-from egagrasp.models.baselines.grconvnet import GRConvNet, ResidualBlock
 
 
 def test_every_command_with_weights_has_the_same_weights_options():
@@ -36,29 +35,16 @@ def test_every_command_with_weights_has_the_same_weights_options():
     assert ns.model_option == [("upsample", "transpose"), ("dropout", False)]
 
 
-def _authors_pickle(net: nn.Module, path) -> None:
-    """``torch.save(model)`` as GR-ConvNet's authors did: the classes are named
-    inference.models.grconvnet3.GenerativeResnet / inference.models.grasp_model.ResidualBlock
-    while saving (fake modules, removed afterwards)."""
-    fakes = {n: types.ModuleType(n) for n in ("inference", "inference.models",
-                                              "inference.models.grconvnet3",
-                                              "inference.models.grasp_model")}
-    gen = type("GenerativeResnet", (nn.Module,), {"__module__": "inference.models.grconvnet3"})
-    res = type("ResidualBlock", (nn.Module,), {"__module__": "inference.models.grasp_model"})
-    fakes["inference.models.grconvnet3"].GenerativeResnet = gen
-    fakes["inference.models.grasp_model"].ResidualBlock = res
-    model = copy.deepcopy(net)
-    for m in model.modules():
-        if isinstance(m, GRConvNet):
-            m.__class__ = gen
-        elif isinstance(m, ResidualBlock):
-            m.__class__ = res
-    sys.modules.update(fakes)
-    try:
-        torch.save(model, path)
-    finally:
-        for n in fakes:
-            del sys.modules[n]
+def _authors():
+    """tests/models/authors_grconvnet.py: the authors' code stand-in and the released files
+    (loaded by path: tests/models is not on sys.path here)."""
+    if "authors_grconvnet" not in sys.modules:
+        path = Path(__file__).resolve().parents[1] / "models" / "authors_grconvnet.py"
+        spec = importlib.util.spec_from_file_location("authors_grconvnet", path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules["authors_grconvnet"] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules["authors_grconvnet"]
 
 
 @pytest.fixture(scope="module")
@@ -67,17 +53,35 @@ def grconvnet8():
     return models.build("grconvnet", in_channels=4, channels=8)
 
 
-def test_convert_authors_pickle(grconvnet8, tmp_path, capsys):
-    src = tmp_path / "epoch_19_iou_0.98"
-    _authors_pickle(grconvnet8, src)
-    out = tmp_path / "grconvnet.pt"
-    assert main(["convert", str(src), "--model", "grconvnet", "--out", str(out)]) == 0
+def _released(key: str):
+    authors = _authors()
+    spec = authors.RELEASED[key]
+    return authors, spec, authors.build(spec)
+
+
+@pytest.fixture(scope="module")
+def released16():
+    """The authors' GenerativeResnet of cornell-randsplit-rgbd-grconvnet3-drop1-ch16."""
+    return _released("cornell-ch16")
+
+
+def test_convert_authors_pickle(tmp_path, monkeypatch, capsys):
+    """README: ``egagrasp convert epoch_19_iou_0.98 --out grconvnet.pt`` on a file written as
+    trained-models/cornell-randsplit-rgbd-grconvnet3-drop1-ch32/epoch_19_iou_0.98 is (torch's
+    legacy format, ResidualBlock in grconvnet3)."""
+    authors, spec, model = _released("cornell-ch32")
+    assert spec.name == "epoch_19_iou_0.98"
+    monkeypatch.chdir(tmp_path)
+    authors.save_released(model, "epoch_19_iou_0.98")
+    assert b"cinference.models.grconvnet3\nResidualBlock\n" in (
+        tmp_path / "epoch_19_iou_0.98").read_bytes()
+    assert main(["convert", "epoch_19_iou_0.98", "--out", "grconvnet.pt"]) == 0
     text = capsys.readouterr().out
     assert "inference.models.grconvnet3.GenerativeResnet; nothing in it was run" in text
-    assert "in_channels=4 (RGB-D), channels=8" in text
-    back = models.load(out)
-    ref = grconvnet8.state_dict()
-    assert set(back.state_dict()) == set(ref)
+    assert "in_channels=4 (RGB-D), channels=32" in text
+    back = models.load(tmp_path / "grconvnet.pt")
+    ref = model.state_dict()
+    assert list(back.state_dict()) == list(ref)
     assert all(torch.equal(back.state_dict()[k], v) for k, v in ref.items())
     assert "inference" not in sys.modules
 
@@ -114,13 +118,23 @@ def test_predict_with_model_alone_infers_the_width(grconvnet8, tmp_path, tableto
     assert "the file says in_channels=4 (RGB-D), channels=8" in err and "Traceback" not in err
 
 
-def test_predict_opens_the_authors_pickle(grconvnet8, tmp_path, tabletop_dir, capsys):
-    src = tmp_path / "epoch_30_iou_0.97"
-    _authors_pickle(grconvnet8, src)
+def test_predict_opens_the_authors_pickle(released16, tmp_path, tabletop_dir, capsys):
+    """``--weights trained-models/cornell-randsplit-rgbd-grconvnet3-drop1-ch16/
+    epoch_30_iou_0.97`` directly, in the released files' format."""
+    authors, spec, model = released16
+    src = tmp_path / spec.name
+    authors.save_released(model, src)
     assert _predict(tabletop_dir, src) == 0
-    err = capsys.readouterr().err
-    assert "pickled whole model inference.models.grconvnet3.GenerativeResnet" in err
+    captured = capsys.readouterr()
+    assert "pickled whole model inference.models.grconvnet3.GenerativeResnet" in captured.err
     assert "inference" not in sys.modules
+    via_pickle = json.loads(captured.out)
+    # the same grasps as from the checkpoint that convert writes
+    assert main(["convert", str(src), "--out", str(tmp_path / "c.pt")]) == 0
+    capsys.readouterr()
+    assert _predict(tabletop_dir, tmp_path / "c.pt") == 0
+    via_checkpoint = json.loads(capsys.readouterr().out)
+    assert via_pickle["grasps"] and via_pickle["grasps"] == via_checkpoint["grasps"]
 
 
 class _Payload:

@@ -4,8 +4,10 @@
     egagrasp convert ggcnn2_weights_cornell/epoch_50_cornell_statedict.pt --model ggcnn2 \\
         --out ggcnn2.pt
 
-Reads a pickled whole model of the GR-ConvNet or GG-CNN authors (``torch.save(model)``)
-without running it (:mod:`egagrasp.models.pickle_import`), or a plain state dict, infers what
+Reads a pickled whole model of the GR-ConvNet or GG-CNN authors (``torch.save(model)``, in
+torch's legacy format like the released ``trained-models/`` files, or zip) without running it
+(:mod:`egagrasp.models.pickle_import`, which checks every tensor's size against the file's
+storages before making it), or a plain state dict, infers what
 its tensors tell (width, input channels, GG-CNN2 layout), and writes weights + model options +
 the authors' preprocessing, which every ``--weights`` then opens without ``--model``.
 """
@@ -23,9 +25,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "checkpoint",
         description="Convert a GR-ConvNet/GG-CNN authors' checkpoint into an egagrasp "
         "checkpoint. A pickled whole model (torch.save(model), e.g. GR-ConvNet's "
-        "trained-models/.../epoch_NN_iou_0.97) is read by a restricted unpickler that imports "
-        "and runs nothing; anything but tensors, torch.nn layers and the known model classes is "
-        "refused.")
+        "trained-models/.../epoch_NN_iou_0.97, torch's legacy or zip format) is read by a "
+        "restricted unpickler that imports and runs nothing; anything but tensors, torch.nn "
+        "layers and the known model classes is refused, and so is a tensor larger than the "
+        "storage it views.")
     p.add_argument("source", metavar="WEIGHTS",
                    help="pickled whole model or plain state dict (.pt/.pth, or no extension)")
     p.add_argument("--model", default=None,

@@ -15,9 +15,21 @@ callable the file names.  :func:`read_pickled_model` instead uses a restricted u
 * ``collections.OrderedDict`` and ``builtins.set`` (plain containers).
 
 Any other name is refused before it is looked up, with a :class:`RefusedPickle` error that
-names it (``module.qualname``); nothing is imported.  Both torch formats are read: the zip
-archive of torch ≥ 1.6 (``<name>/data.pkl`` + ``<name>/data/<key>``) and the legacy
-sequential format (magic number, protocol, system info, the pickle, storage keys, raw data).
+names it (``module.qualname``); nothing is imported.  GR-ConvNet's residual block is accepted
+under both of its paths: ``inference.models.grconvnet3.ResidualBlock`` (where it was when the
+released ``trained-models/`` files were saved) and ``inference.models.grasp_model.ResidualBlock``
+(where the authors' code has it now).
+
+Both torch formats are read: the zip archive of torch ≥ 1.6 (``<name>/data.pkl`` +
+``<name>/data/<key>``) and the legacy sequential format of the released files (magic number,
+protocol, system info, the pickle, the list of storage keys, then per storage an 8-byte element
+count and the raw elements).
+
+Sizes are checked before anything is allocated: each storage's bytes must match the element
+count its record declares (and, in a zip, all of them fit in the file on disk); each tensor's
+furthest element (``offset + Σ (size-1)·stride``) must lie inside its storage and it may not
+have more elements than the storage (a stride-0 broadcast view is refused, naming the tensor);
+and all tensors together may not take more bytes than the file's storages hold.
 """
 
 from __future__ import annotations
@@ -46,8 +58,10 @@ KNOWN_MODELS: dict[str, str] = {
     "models.ggcnn.GGCNN": "ggcnn",
     "models.ggcnn2.GGCNN2": "ggcnn2",
 }
-#: other classes of those repositories that their models hold
-_KNOWN_PARTS = {"inference.models.grasp_model.ResidualBlock"}
+#: other classes of those repositories that their models hold: GR-ConvNet's residual block,
+#: in grconvnet3.py when the released trained-models/ files were saved, in grasp_model.py since
+_KNOWN_PARTS = {"inference.models.grconvnet3.ResidualBlock",
+                "inference.models.grasp_model.ResidualBlock"}
 #: torch.nn layers that the known models are built from
 _TORCH_LAYERS = {
     "torch.nn.modules.conv": {"Conv2d", "ConvTranspose2d"},
@@ -196,23 +210,31 @@ class _RestrictedUnpickler(pickle.Unpickler):
             return pid[1]
         if kind != "storage":
             raise RefusedPickle(f"it holds a persistent id of kind {kind!r}")
-        if self._legacy and len(pid) == 6:
+        # ('storage', storage type, key, location, element count[, view]): the zip format has
+        # no view; the legacy one has it (None, or (view key, offset, size) in torch < 1.6)
+        if len(pid) == 6 and self._legacy:
             storage_type, key, _location, numel, view = pid[1:]
-        elif not self._legacy and len(pid) == 5:
+        elif len(pid) == 5:
             storage_type, key, _location, numel = pid[1:]
             view = None
         else:
             raise RefusedPickle("it holds a malformed storage record")
-        if not isinstance(storage_type, _StorageType) or not isinstance(numel, int) or numel < 0:
+        if not isinstance(storage_type, _StorageType):
             raise RefusedPickle("it holds a storage of an unknown type")
-        key = str(key)
+        if not (isinstance(numel, int) and numel >= 0 and isinstance(key, (str, bytes, int))):
+            raise RefusedPickle("it holds a malformed storage record")
+        key = key.decode("ascii", "replace") if isinstance(key, bytes) else str(key)
         root = self.storages.setdefault(key, _Storage(key, storage_type.dtype, numel))
+        if root.numel != numel or root.dtype != storage_type.dtype:
+            raise RefusedPickle(f"it declares storage {key} twice, with different sizes or types")
         if view is None:
             return root
+        if not (isinstance(view, tuple) and len(view) == 3):
+            raise RefusedPickle(f"it holds a malformed view of storage {key}")
         _view_key, offset, size = view
-        if not (isinstance(offset, int) and isinstance(size, int) and offset >= 0
+        if not (isinstance(offset, int) and isinstance(size, int) and offset >= 0 and size >= 0
                 and offset + size <= root.numel):
-            raise RefusedPickle("it holds a storage view outside its storage")
+            raise RefusedPickle(f"it holds a view outside storage {key}")
         return _Storage(key, root.dtype, size, offset)
 
 
@@ -268,19 +290,33 @@ def _read_zip(path: Path) -> tuple[Any, dict[str, bytes], dict[str, _Storage], b
         big_endian = (f"{prefix}byteorder" in names
                       and zf.read(f"{prefix}byteorder").strip() == b"big")
         result, storages = _unpickle(zf.read(pkl[0]), legacy=False)
-        raw = {}
+        # sizes first, from the archive's directory: nothing is decompressed that the pickle's
+        # records and the file on disk do not account for (torch stores storages uncompressed)
+        on_disk = os.path.getsize(path)
+        total = 0
         for key, st in storages.items():
             entry = f"{prefix}data/{key}"
             if entry not in names:
                 raise CheckpointError(f"{path}: storage {key} is missing from the archive: the "
                                       "file is damaged; download or copy it again")
-            if zf.getinfo(entry).file_size > st.numel * _element_size(st.dtype):
-                raise RefusedPickle(f"its storage {key} is larger than its record says")
-            raw[key] = zf.read(entry)
+            have, want = zf.getinfo(entry).file_size, st.numel * _element_size(st.dtype)
+            if have != want:
+                raise CheckpointError(
+                    f"{path}: storage {key} has {have} bytes in the archive, but the pickle "
+                    f"declares {st.numel} elements ({want} bytes): the file is damaged or was "
+                    "edited; download or copy it again")
+            total += have
+        if total > on_disk:
+            raise RefusedPickle(f"its storages declare {total} bytes, more than the whole file "
+                                f"({on_disk} bytes)")
+        raw = {key: zf.read(f"{prefix}data/{key}") for key in storages}
     return result, raw, storages, big_endian
 
 
 def _read_legacy(path: Path) -> tuple[Any, dict[str, bytes], dict[str, _Storage], bool]:
+    """torch's pre-1.6 format: four pickles (magic number, protocol version, system info, the
+    object), a pickled list of storage keys, then per key an 8-byte element count and the raw
+    elements."""
     with open(path, "rb") as f:
         header = [_unpickle(f, legacy=True)[0] for _ in range(3)]
         magic, protocol, sys_info = header
@@ -290,73 +326,150 @@ def _read_legacy(path: Path) -> tuple[Any, dict[str, bytes], dict[str, _Storage]
         little = not isinstance(sys_info, dict) or sys_info.get("little_endian", True)
         result, storages = _unpickle(f, legacy=True)
         keys, _ = _unpickle(f, legacy=True)
-        if not isinstance(keys, list):
+        if not isinstance(keys, list) or not all(isinstance(k, (str, int)) for k in keys):
             raise RefusedPickle("its storage key list is malformed")
+        keys = [str(k) for k in keys]
+        if len(set(keys)) != len(keys):
+            raise RefusedPickle("its storage key list names a storage twice")
+        size = os.fstat(f.fileno()).st_size
         raw = {}
-        for key in map(str, keys):
+        for key in keys:
             if key not in storages:
                 raise RefusedPickle(f"it lists storage {key} that no tensor uses")
+            st = storages[key]
             head = f.read(8)
             if len(head) != 8:
                 raise CheckpointError(f"{path} is truncated (storage {key} is missing); "
                                       "download or copy it again")
             numel = struct.unpack("<q" if little else ">q", head)[0]
-            nbytes = numel * _element_size(storages[key].dtype)
-            left = os.fstat(f.fileno()).st_size - f.tell()
-            if not 0 <= nbytes <= left:  # never allocate what the file cannot hold
+            if numel != st.numel:  # before reading: the record, not this count, is trusted
+                raise CheckpointError(
+                    f"{path}: storage {key} says it holds {numel} elements, but the pickle "
+                    f"declares {st.numel}: the file is damaged or was edited; download or copy "
+                    "it again")
+            nbytes = numel * _element_size(st.dtype)
+            left = size - f.tell()
+            if nbytes > left:  # never allocate what the file cannot hold
                 raise CheckpointError(f"{path} is truncated: storage {key} needs {nbytes} bytes, "
                                       f"{left} are left; download or copy it again")
             raw[key] = f.read(nbytes)
     return result, raw, storages, not little
 
 
-def _tensor(ref: _TensorRef, raw: dict[str, bytes], big_endian: bool, path: Path,
-            name: str) -> torch.Tensor:
+def _numel(size: tuple) -> int:
+    n = 1
+    for v in size:
+        n *= v
+    return n
+
+
+def _check_tensor(ref: Any, name: str) -> int:
+    """Validate ``ref`` against its storage record, without touching any data; returns the
+    number of elements the tensor has.
+
+    The view must lie inside its storage (offset, and the furthest element ``offset +
+    Σ (size-1)·stride``), and it may not have more elements than the storage: a stride-0 or
+    otherwise overlapping view would make a few bytes of file into any amount of memory.
+    """
+    # checked here, not only when the pickle made it: a BUILD opcode can rewrite the attributes
+    # of any object the unpickler made
+    if not isinstance(ref, _TensorRef):
+        raise RefusedPickle(f"{name} is not a tensor")
     st = ref.storage
-    # checked again here: a BUILD opcode can rewrite the attributes of any object it made
     if not (isinstance(st, _Storage) and isinstance(st.dtype, torch.dtype)
-            and all(isinstance(v, int) and v >= 0 for v in (st.offset, st.numel, ref.offset))
+            and isinstance(st.key, str)
+            and all(type(v) is int and v >= 0 for v in (st.offset, st.numel, ref.offset))
             and isinstance(ref.size, tuple) and isinstance(ref.stride, tuple)
             and len(ref.size) == len(ref.stride)
-            and all(isinstance(v, int) and v >= 0 for v in (*ref.size, *ref.stride))):
+            and all(type(v) is int and v >= 0 for v in (*ref.size, *ref.stride))):
         raise RefusedPickle(f"tensor {name} is malformed")
-    size = _element_size(st.dtype)
-    data = raw.get(st.key, b"")
-    need = (st.offset + st.numel) * size
-    if len(data) < need:
-        raise CheckpointError(f"{path} is truncated: tensor {name} needs {need} bytes of storage "
-                              f"{st.key}, the file has {len(data)}; download or copy it again")
-    flat = torch.frombuffer(bytearray(data[st.offset * size: need]), dtype=st.dtype) \
-        if need > st.offset * size else torch.empty(0, dtype=st.dtype)
-    if big_endian and size > 1:
-        flat = torch.from_numpy(flat.numpy().byteswap())
+    shape = "×".join(map(str, ref.size)) or "scalar"
+    numel = _numel(ref.size)
+    if numel == 0:
+        return 0
     extent = ref.offset + sum((n - 1) * s for n, s in zip(ref.size, ref.stride, strict=True))
-    if 0 not in ref.size and extent >= st.numel:
-        raise RefusedPickle(f"tensor {name} reaches outside its storage")
-    return flat.as_strided(ref.size, ref.stride, ref.offset).clone()
+    if extent >= st.numel:
+        raise RefusedPickle(f"tensor {name} ({shape}, strides {ref.stride}, offset "
+                            f"{ref.offset}) reaches element {extent} of storage {st.key}, "
+                            f"which has {st.numel}")
+    if numel > st.numel:
+        raise RefusedPickle(f"tensor {name} ({shape}, strides {ref.stride}) is a broadcast or "
+                            f"overlapping view: {numel} elements over a storage of {st.numel}; "
+                            "torch.save of a model's weights never writes that")
+    return numel
 
 
-def _state_dict(module: _StandIn, raw: dict[str, bytes], big_endian: bool, path: Path,
-                prefix: str = "") -> dict[str, torch.Tensor]:
-    """The tensors of ``module`` in ``nn.Module.state_dict`` order (own parameters, own
-    persistent buffers, then each child's)."""
-    out: dict[str, torch.Tensor] = {}
+def _collect(module: _StandIn, prefix: str = "") -> list[tuple[str, Any]]:
+    """(name, tensor record) of ``module`` in ``nn.Module.state_dict`` order (own parameters,
+    own persistent buffers, then each child's)."""
+    out: list[tuple[str, Any]] = []
     state = module.__dict__
-    skip = set(state.get("_non_persistent_buffers_set") or ())
+    skip = state.get("_non_persistent_buffers_set") or ()
+    if not isinstance(skip, (set, frozenset, list, tuple)):
+        raise RefusedPickle(f"{prefix or 'the model'}: _non_persistent_buffers_set is not a set")
     for group in ("_parameters", "_buffers"):
-        for name, ref in (state.get(group) or {}).items():
+        tensors = state.get(group) or {}
+        if not isinstance(tensors, dict):
+            raise RefusedPickle(f"{group} of {type(module)._qualname} is not a dict")
+        for name, ref in tensors.items():
             if ref is None or (group == "_buffers" and name in skip):
                 continue
             if not isinstance(ref, _TensorRef):
                 raise RefusedPickle(f"{prefix}{name} of {type(module)._qualname} is not a "
                                     "tensor")
-            out[prefix + name] = _tensor(ref, raw, big_endian, path, prefix + name)
-    for name, child in (state.get("_modules") or {}).items():
+            out.append((f"{prefix}{name}", ref))
+    children = state.get("_modules") or {}
+    if not isinstance(children, dict):
+        raise RefusedPickle(f"_modules of {type(module)._qualname} is not a dict")
+    for name, child in children.items():
         if child is None:
             continue
         if not isinstance(child, _StandIn):
             raise RefusedPickle(f"submodule {prefix}{name} is not a module")
-        out.update(_state_dict(child, raw, big_endian, path, f"{prefix}{name}."))
+        out.extend(_collect(child, f"{prefix}{name}."))
+    return out
+
+
+def _state_dict(module: _StandIn, raw: dict[str, bytes], big_endian: bool,
+                path: Path) -> dict[str, torch.Tensor]:
+    """The model's tensors, every size checked before any is made (:func:`_check_tensor`), and
+    all of them together no larger than the storages the file holds."""
+    entries = _collect(module)
+    budget = sum(len(b) for b in raw.values())
+    need, seen = 0, set()
+    for name, ref in entries:
+        n = _check_tensor(ref, name)
+        st = ref.storage
+        have = len(raw.get(st.key, b""))
+        end = (st.offset + st.numel) * _element_size(st.dtype)
+        if have < end:
+            raise CheckpointError(f"{path} is truncated: tensor {name} needs {end} bytes of "
+                                  f"storage {st.key}, the file has {have}; download or copy "
+                                  "it again")
+        if id(ref) not in seen:  # a tensor the pickle shares is made once
+            seen.add(id(ref))
+            need += n * _element_size(st.dtype)
+        if need > budget:
+            raise RefusedPickle(f"its tensors (up to {name}) would take {need} bytes, more than "
+                                f"the {budget} bytes of storage in the file: tensors that share "
+                                "or repeat storage")
+    flats: dict[str, torch.Tensor] = {}
+    made: dict[int, torch.Tensor] = {}
+    out: dict[str, torch.Tensor] = {}
+    for name, ref in entries:
+        if id(ref) in made:
+            out[name] = made[id(ref)]
+            continue
+        st = ref.storage
+        if st.key not in flats:  # each storage once, its whole length
+            data = raw.get(st.key, b"")
+            flat = torch.frombuffer(bytearray(data), dtype=st.dtype) if data else \
+                torch.empty(0, dtype=st.dtype)
+            if big_endian and flat.element_size() > 1:
+                flat = torch.from_numpy(flat.numpy().byteswap())
+            flats[st.key] = flat
+        view = flats[st.key][st.offset: st.offset + st.numel]
+        out[name] = made[id(ref)] = view.as_strided(ref.size, ref.stride, ref.offset).clone()
     return out
 
 
