@@ -113,5 +113,6 @@ def test_two_runs_with_one_name_keep_every_frame(tmp_path):
     assert run_tags([tmp_path / "round1" / "collect"]) == ["collect"]
     with pytest.warns(RunDataWarning):
         stats = from_runs(runs, tmp_path / "out")
-    assert stats["frames"] == 6
-    assert len(FolderDataset(tmp_path / "out", cache=False)) == 6
+    # the same folder given twice is converted once (issue 24): 2 runs × 2 attempts
+    assert stats["frames"] == 4 and stats["skipped"]["duplicate_run"] == 1
+    assert len(FolderDataset(tmp_path / "out", cache=False)) == 4

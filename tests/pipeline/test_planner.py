@@ -112,7 +112,9 @@ def test_round_trip_through_the_network_crop_for_tilted_cameras(tilt, azimuth, y
     assert np.allclose(g_src[:2], src[:2], atol=1e-9)
     g_net = window.to_network(g_src[None])[0]
     backend = PeakBackend(prep, *net_xy, g_net[geometry.ANGLE], g_net[geometry.OPENING])
-    planner = GraspPlanner(Predictor(backend), k, T_base_camera, top_k=1)
+    # an empty table (the geometry is under test): nothing stands on it, so the planner's
+    # "no object above the support" check is turned off here
+    planner = GraspPlanner(Predictor(backend), k, T_base_camera, top_k=1, require_object=False)
     for hole in (None, (int(round(src[0])), int(round(src[1])))):
         plan = planner.plan(table_frame(k, T_base_camera, hole))
         g = plan.best

@@ -12,8 +12,10 @@ highest one already there, so capturing again adds to a folder.
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 
@@ -40,15 +42,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: a camera that gives this many unusable frames in a row is broken: capture stops
+MAX_SKIPPED_IN_A_ROW = 30
+
+
 def capture(camera: Any, out: str, count: int | None, every: float | None = None,
             depth_scale: float = 0.001, before_frame: Any = None,
-            progress: Any = None) -> list[Any]:
+            progress: Any = None, skipped: Any = None) -> list[Any]:
     """Read ``count`` frames (None: until Ctrl-C) from ``camera`` into the frame folder
     ``out``, one every ``every`` seconds; ``before_frame()`` runs before each read (the
-    simulator builds a new scene).  Returns the written :class:`FrameFiles`."""
+    simulator builds a new scene).  Returns the written :class:`FrameFiles`.
+
+    A frame the shared checks refuse (:mod:`egagrasp.data.checks`: no valid depth pixel,
+    millimetre or 8-bit depth, implausible intrinsics; a replay file that cannot be read) is
+    not written: one line on stderr names it and why, and ``skipped`` (a Counter, if given)
+    counts it by reason.  :data:`MAX_SKIPPED_IN_A_ROW` refusals in a row stop the capture
+    (ValueError), as does depth that 16-bit units of ``depth_scale`` cannot hold."""
+    from collections import Counter
+
+    from egagrasp.data import checks
     from egagrasp.data.frames import write_frame
+    from egagrasp.errors import DatasetError
 
     written: list[Any] = []
+    skipped = Counter() if skipped is None else skipped
+    in_a_row = 0
     t_next = time.monotonic()
     try:
         while count is None or len(written) < count:
@@ -57,7 +75,24 @@ def capture(camera: Any, out: str, count: int | None, every: float | None = None
                 t_next = max(t_next + every, time.monotonic())
             if before_frame is not None:
                 before_frame()
-            frame = camera.read()
+            try:
+                frame = camera.read()
+                source = frame.meta.get("depth_source") or frame.meta.get("source") or \
+                    "the camera"
+                checks.check_frame(frame.rgb, frame.depth, frame.intrinsics,
+                                   rgb_name=f"colour of {source}",
+                                   depth_name=f"depth of {source}",
+                                   camera_name=f"intrinsics of {source}")
+            except DatasetError as exc:  # read_frame (replay) and the checks say which file
+                skipped[getattr(exc, "reason", "unreadable_file")] += 1
+                in_a_row += 1
+                print(f"skipped a frame: {exc}", file=sys.stderr, flush=True)
+                if in_a_row >= MAX_SKIPPED_IN_A_ROW:
+                    raise ValueError(f"{in_a_row} frames in a row could not be used (the last: "
+                                     f"{exc}): is the camera working?") from None
+                continue
+            in_a_row = 0
+            _check_depth_units(frame.depth, depth_scale, source)
             ff = write_frame(out, frame.rgb, frame.depth, frame.intrinsics,
                              depth_scale=depth_scale)
             written.append(ff)
@@ -69,6 +104,71 @@ def capture(camera: Any, out: str, count: int | None, every: float | None = None
     except StopIteration:  # a replay folder without looping ran out of frames
         pass
     return written
+
+
+def _check_depth_units(depth: Any, depth_scale: float, source: str) -> None:
+    """ValueError when 16-bit units of ``depth_scale`` cannot hold the frame's readings
+    (written as holes: more than 1 % of them would be lost)."""
+    import numpy as np
+
+    top = 65535 * depth_scale
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(depth) & (depth > 0)
+        lost = int((valid & (depth > top)).sum())
+    if lost > 0.01 * max(int(valid.sum()), 1):
+        raise ValueError(f"depth of {source} reaches {float(np.nanmax(depth)):.3f} m but 16-bit "
+                         f"units of --depth-scale {depth_scale:g} hold at most {top:.3f} m: "
+                         f"{lost} of {int(valid.sum())} readings would be written as holes "
+                         "(use a larger --depth-scale, e.g. 0.001 for millimetres)")
+
+
+#: names capture writes in --out: camera.json and frame_NNNNNN_{RGB.png, depth.png,
+#: camera.json} (and the other depth files a frame folder may hold)
+_WRITTEN = re.compile(r"^(camera\.json|frame_\d+_(RGB\.png|depth\.(png|tiff|npy)|"
+                      r"camera\.json))$")
+
+
+def check_out(out: str | Path) -> Path:
+    """``--out`` as a frame folder that frames can be added to, checked before anything is
+    written: ValueError when it (or a folder above it) is a file, or when it holds a
+    directory (or anything but a file) under a name capture writes (``camera.json``,
+    ``frame_NNNNNN_RGB.png`` …).  Nothing is created here."""
+    out = Path(out)
+    for p in (out, *out.parents):
+        if p.is_dir():
+            break
+        if p.exists() or p.is_symlink():
+            where = "--out " if p == out else "a folder above --out: "
+            what = ("a file" if p.is_file() else "a broken link" if not p.exists() else
+                    "not a regular file")
+            raise ValueError(f"{where}{p} is {what}, not a folder")
+    if out.is_dir():
+        for entry in sorted(out.iterdir()):
+            if _WRITTEN.match(entry.name) and not entry.is_file():
+                kind = "a directory" if entry.is_dir() else "not a regular file"
+                raise ValueError(f"--out {out}: {entry} is {kind}, where capture writes a "
+                                 "frame file of that name; move it away or use another --out")
+    return out
+
+
+def frames_before(out: str | Path) -> int:
+    """The number the next frame of ``out`` gets (``frame_NNNNNN`` after the highest one):
+    where a simulated capture continues its scenes."""
+    from egagrasp.data.frames import next_prefix
+
+    return int(next_prefix(out).rpartition("_")[2])
+
+
+def continue_scenes(cell: Any, start: int, seed: int) -> None:
+    """Make the simulated ``cell`` show scene ``start`` of its seed next (scene index =
+    frame number), with its own noise stream: capturing again into a folder adds new scenes
+    instead of copies of the first frames."""
+    import numpy as np
+
+    if start > 0:
+        cell.index = start
+        cell.rng = np.random.default_rng([seed, start])
+        cell.new_scene()
 
 
 def table_check(frame: Any) -> dict[str, Any]:
@@ -101,8 +201,11 @@ def run(args: Any) -> int:
         raise ValueError(f"--depth-scale must be metres per unit in [1e-6, 0.1], got "
                          f"{args.depth_scale}")
     count = args.count if args.count is not None else (None if args.every else 1)
+    check_out(args.out)  # before a camera opens or anything is written
     kind = args.camera.partition(":")[0]
     cell = open_sim_cell(args) if kind == "sim" else None
+    if cell is not None:
+        continue_scenes(cell, frames_before(args.out), args.seed)
     camera = None
     try:
         camera = open_camera(args.camera, args, {}, cell)
@@ -136,16 +239,21 @@ def run(args: Any) -> int:
                              f"camera tilted {table['tilt_deg']:.1f}°")
                 print(line, flush=True)
 
+        from collections import Counter
+
+        skipped: Counter = Counter()  # frames the shared checks refused, by reason
         written = capture(camera, args.out, count, args.every, args.depth_scale, before,
-                          report)
+                          report, skipped)
     finally:
         for thing in (camera, cell):
             if thing is not None:
                 thing.close()
     if args.json:
         print(json.dumps({"out": str(args.out), "frames": [f.prefix for f in written],
-                          "table": table or None}, indent=1))
+                          "table": table or None, "skipped": dict(skipped)}, indent=1))
     else:
-        print(f"wrote {len(written)} frame(s) to {args.out}; label them with: egagrasp label "
-              f"{args.out}")
+        why = ", ".join(f"{k} {v}" for k, v in sorted(skipped.items()))
+        print(f"wrote {len(written)} frame(s) to {args.out}"
+              + (f"; skipped {sum(skipped.values())} ({why})" if skipped else "")
+              + (f"; label them with: egagrasp label {args.out}" if written else ""))
     return 0 if written else 1

@@ -49,9 +49,21 @@ def _cornell_depth(args: argparse.Namespace) -> int:
 
 
 def _from_runs(args: argparse.Namespace) -> int:
-    from egagrasp.data.runs import from_runs
+    import sys
+    import warnings
 
-    res = from_runs(args.runs, args.out)
+    from egagrasp.data.runs import RunDataWarning, from_runs
+
+    # every attempt that cannot be converted is skipped and counted; its reason is one line
+    # here (naming the file or the row), not a Python warning with a source line
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RunDataWarning)
+        res = from_runs(args.runs, args.out)
+    for w in caught:
+        if issubclass(w.category, RunDataWarning):
+            print(f"skipped: {w.message}", file=sys.stderr)
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     if args.json:
         print(json.dumps(res, indent=1))
     else:

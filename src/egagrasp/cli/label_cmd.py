@@ -23,6 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-suggestions", action="store_true",
                    help="no model suggestions (same as --weights none)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--allow-host", action="append", default=[], metavar="NAME",
+                   help="another name the page is opened by (a request's Host header must be "
+                        "127.0.0.1, localhost, --host or one of these; repeatable)")
     p.add_argument("--port", type=int, default=8765, help="port (default 8765)")
     p.add_argument("--user", default=None,
                    help="who labels, recorded in each sidecar (default: the login name)")
@@ -40,7 +43,9 @@ def build_app(args: Any) -> Any:
     """The labelling app of ``args`` (the model is loaded here, once)."""
     from egagrasp.cli.weights_options import model_options
     from egagrasp.label.app import create_app
+    from egagrasp.label.store import LabelStore
 
+    LabelStore(args.dir, "check")  # frames there and the folder writable, before the model
     predictor = None
     if suggestions_enabled(args):
         from egagrasp.cli.run_cmd import load_predictor
@@ -48,7 +53,8 @@ def build_app(args: Any) -> Any:
         predictor = load_predictor(args.weights, args.model, args.device, None, args.backend,
                                    model_options=model_options(args))
     return create_app(args.dir, predictor=predictor, user=args.user,
-                      suggestions_from=str(args.weights) if predictor is not None else None)
+                      suggestions_from=str(args.weights) if predictor is not None else None,
+                      hosts=[args.host, *args.allow_host])
 
 
 def run(args: Any) -> int:
@@ -61,6 +67,9 @@ def run(args: Any) -> int:
     app = build_app(args)
     store = app.state.store
     host = f"[{args.host}]" if ":" in args.host else args.host
+    refused = [row for row in store.summary() if row.get("refused")]
+    for row in refused:
+        print(f"warning: frame {row['name']} is not served: {row['refused']}", file=sys.stderr)
     print(f"labelling {len(store)} frames of {store.folder} ({store.labelled()} labelled) "
           f"as {store.user}: open http://{host}:{args.port}/  (Ctrl+C stops)", file=sys.stderr)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, workers=1)

@@ -7,7 +7,10 @@ Thin: :func:`egagrasp.models.open_model` → :class:`~egagrasp.engine.predict.Pr
 files read by :func:`~egagrasp.engine.predict.read_frame`.  With intrinsics (``--camera``) and
 depth the ranked grasps go through :class:`~egagrasp.pipeline.planner.GraspPlanner` (depth at
 the grasp centre → ``p_camera``, metric width), the planner behind ``egagrasp run`` and
-``egagrasp serve``, so all three print the same grasps.
+``egagrasp serve``, so all three print the same grasps — and the same "no object above the
+support" for a frame where nothing stands on the table.  The files are checked as ``serve``
+checks a request (:mod:`egagrasp.data.checks`): 8-bit or millimetre depth, a depth without a
+valid pixel and intrinsics that do not fit the image are refused, naming the file.
 
 The ``--weights/--model/--model-option/--backend`` options every command that runs a network
 shares are in :mod:`egagrasp.cli.weights_options` (re-exported here for older imports).
@@ -160,6 +163,19 @@ def predict_frame(predictor: Any, rgb: Any, depth: Any, camera: dict | None,
                       "total": round(pred.ms_total, 1)}}
 
 
+def no_grasp_reason(out: dict[str, Any]) -> str:
+    """Why :func:`predict_frame`'s answer ``out`` holds no grasp, in one line."""
+    support = out.get("support") or {}
+    if support.get("object") is False:
+        return support["message"]  # "no object above the support: …"
+    dropped = out.get("dropped") or []
+    if dropped:
+        reasons = sorted({d["reason"] for d in dropped})
+        return (f"all {len(dropped)} candidate(s) were dropped ({'; '.join(reasons[:3])}"
+                f"{', …' if len(reasons) > 3 else ''})")
+    return "no quality peak reached the threshold"
+
+
 def describe(g: dict[str, Any]) -> str:
     """One line of a grasp dict of :func:`predict_frame`."""
     u, v = g["pixel"]
@@ -180,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
                          "camera coordinates)")
     if args.top_k < 1:
         raise ValueError(f"--top-k must be at least 1, got {args.top_k}")
+    # read_frame refuses what every entry point refuses (egagrasp.data.checks): 8-bit or
+    # millimetre depth, no valid depth pixel, intrinsics implausible for the image
     rgb, depth, camera = read_frame(args.rgb, args.depth, args.camera)
     model = open_weights(args)
     post = {} if args.threshold is None else {"threshold": float(args.threshold)}
@@ -204,9 +222,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(out))
         return 0
     if not out["grasps"]:
-        print("no grasp: no quality peak reached the threshold" + (
-            f" ({len(out['dropped'])} dropped: {out['dropped'][0]['reason']}, …)"
-            if out["dropped"] else ""))
+        print(f"no grasp: {no_grasp_reason(out)}")
     for g in out["grasps"]:
         print(f"{g['rank'] + 1}. {describe(g)}")
     if camera is None:

@@ -37,11 +37,16 @@ import numpy as np
 from egagrasp.camera import CameraIntrinsics
 from egagrasp.data import io
 from egagrasp.errors import DatasetError
-from egagrasp.fileio import atomic_write_bytes
+from egagrasp.fileio import (
+    FileTooLargeError,
+    atomic_write_bytes,
+    json_depth_error,
+    read_text_bounded,
+)
 from egagrasp.grasp import geometry
 
-__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "find_frames", "next_prefix", "read_camera_dict",
-           "read_camera_json", "write_frame"]
+__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "encode_depth_png", "find_frames", "next_prefix",
+           "read_camera_dict", "read_camera_json", "write_frame"]
 
 RGB_SUFFIX = "_RGB.png"
 #: depth files a frame may have, in the order they are looked for
@@ -55,9 +60,15 @@ def read_camera_dict(path: str | os.PathLike) -> dict[str, Any]:
     DatasetError naming the file when it cannot be read or lacks the intrinsics."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
+        text = read_text_bounded(path, what="camera file")
+        why = json_depth_error(text)
+        if why:
+            raise ValueError(why)
+        data = json.loads(text)
     except FileNotFoundError:
         raise DatasetError(f"cannot read camera file {path}: no such file") from None
+    except DatasetError:
+        raise
     except (OSError, ValueError) as exc:
         raise DatasetError(f"cannot read camera file {path}: {exc}") from exc
     if not isinstance(data, dict):
@@ -178,10 +189,15 @@ class FrameFiles:
         return atomic_write_bytes(path, geometry.format_jacquard(g).encode())
 
     def read_sidecar(self) -> dict[str, Any]:
+        """The sidecar's object ({} when missing or damaged); DatasetError naming it when it
+        is larger than :data:`egagrasp.fileio.MAX_SIDE_FILE_BYTES`."""
         if not self.sidecar.is_file():
             return {}
         try:
-            data = json.loads(self.sidecar.read_text())
+            text = read_text_bounded(self.sidecar, what="label sidecar")
+            data = None if json_depth_error(text) else json.loads(text)
+        except FileTooLargeError:
+            raise
         except (OSError, ValueError):
             return {}
         return data if isinstance(data, dict) else {}
@@ -260,12 +276,23 @@ def write_frame(folder: str | os.PathLike, rgb: np.ndarray | None, depth: np.nda
         atomic_write_bytes(ff._p(RGB_SUFFIX), encode_png(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
                                                    ff._p(RGB_SUFFIX)))
     if depth is not None:
-        d = np.asarray(depth, dtype=np.float64)
-        if d.shape != tuple(shape):
-            raise ValueError(f"depth is {d.shape}, the colour image {tuple(shape)}")
-        with np.errstate(invalid="ignore"):
-            units = np.where(np.isfinite(d) & (d > 0), np.round(d / depth_scale), 0)
-        units[units > 65535] = 0
-        atomic_write_bytes(ff._p("_depth.png"), encode_png(units.astype(np.uint16),
-                                                     ff._p("_depth.png")))
+        if np.shape(depth) != tuple(shape):
+            raise ValueError(f"depth is {np.shape(depth)}, the colour image {tuple(shape)}")
+        atomic_write_bytes(ff._p("_depth.png"),
+                           encode_depth_png(depth, depth_scale, ff._p("_depth.png")))
     return ff
+
+
+def encode_depth_png(depth: np.ndarray, depth_scale: float,
+                     path: str | os.PathLike = "depth") -> bytes:
+    """PNG bytes of H×W float metres (NaN/0 = no reading) as uint16 ``depth / depth_scale``.
+
+    Readings beyond 65535 units become holes (0), not a clipped false distance; the
+    rounding error is at most ``depth_scale / 2``."""
+    d = np.asarray(depth, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"{path}: depth must be H×W, got shape {d.shape}")
+    with np.errstate(invalid="ignore"):
+        units = np.where(np.isfinite(d) & (d > 0), np.round(d / depth_scale), 0)
+    units[units > 65535] = 0
+    return encode_png(units.astype(np.uint16), path)

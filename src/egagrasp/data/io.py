@@ -14,7 +14,6 @@ Jacquard's stereo ``-1``) set to NaN by :func:`depth_holes_to_nan`.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 import struct
@@ -27,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from egagrasp.data import checks
 from egagrasp.errors import DatasetError
 from egagrasp.grasp import geometry
 
@@ -37,19 +37,21 @@ LABEL_REASONS = ("nan_label", "malformed_label", "partial_label", "degenerate_la
 FILE_REASONS = ("unreadable_file", "size_mismatch", "depth_implausible", "depth_without_pixels")
 
 #: a label whose opening or jaw exceeds this many image diagonals is ``oversized_label``
-MAX_LABEL_DIAGONALS = 2.0
+#: (the grasp check every entry point shares: :mod:`egagrasp.data.checks`)
+MAX_LABEL_DIAGONALS = checks.MAX_GRASP_DIAGONALS
 #: a label whose centre lies further outside the image than this share of the image's width
 #: (height) is ``outside_image`` (labels may poke out a little: objects at the border)
-LABEL_MARGIN = 0.1
+LABEL_MARGIN = checks.GRASP_MARGIN
 #: a Jacquard-format angle beyond ±this many degrees is ``angle_label`` (files hold [-90, 90])
 MAX_ANGLE_DEG = 360.0
 #: depth above this many metres is absurd whatever the camera (e.g. 1e30 fill values)
-MAX_DEPTH_M = 1000.0
+MAX_DEPTH_M = checks.MAX_DEPTH_M
 
 
-class FileError(DatasetError):
+class FileError(checks.InputError):
     """A dataset file that cannot be used; ``path`` names it, ``reason`` (one of
-    :data:`FILE_REASONS`) is what datasets count it as when they skip its image."""
+    :data:`FILE_REASONS`) is what datasets count it as when they skip its image (an
+    :class:`~egagrasp.data.checks.InputError`, as every refused input)."""
 
     def __init__(self, message: str, path: str | os.PathLike | None = None,
                  reason: str = "unreadable_file") -> None:
@@ -200,23 +202,12 @@ def check_depth(depth: np.ndarray, path: str | os.PathLike,
     """``depth`` (H×W float32 metres, holes NaN) if its values are plausible, else
     :class:`FileError` naming ``path``: no valid pixel (``depth_without_pixels``), a median
     outside ``plausible`` (min, max) metres or any value above :data:`MAX_DEPTH_M`
-    (``depth_implausible``; a median above 20 says it looks like millimetres)."""
-    with np.errstate(invalid="ignore"):
-        valid = depth[depth > 0]
-    if valid.size == 0:
-        raise FileError(f"depth {path} has no valid pixel (all NaN/0)", path,
-                        "depth_without_pixels")
-    lo, hi = plausible
-    median = float(np.median(valid))
-    peak = float(valid.max())
-    if median > 20.0 and peak <= 1e6:
-        raise FileError(f"depth {path} looks like millimetres (median {median:.0f}): expected "
-                        f"metres, {lo:g}–{hi:g} m for this dataset (divide by 1000)", path,
-                        "depth_implausible")
-    if not lo <= median <= hi or peak > MAX_DEPTH_M:
-        raise FileError(f"depth {path} is implausible: median {median:.4g} m, max {peak:.4g} m "
-                        f"(expected metres, median within {lo:g}–{hi:g} m, nothing above "
-                        f"{MAX_DEPTH_M:g} m)", path, "depth_implausible")
+    (``depth_implausible``; a median above 20 says it looks like millimetres): the depth
+    check every entry point shares (:func:`egagrasp.data.checks.check_depth`)."""
+    try:
+        checks.check_depth(depth, f"depth {path}", plausible=plausible, fix="divide by 1000")
+    except checks.InputError as exc:
+        raise FileError(str(exc), path, exc.reason) from None
     return depth
 
 
@@ -234,9 +225,12 @@ def write_depth(path: str | os.PathLike, depth: np.ndarray) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    from egagrasp.fileio import new_file_mode
+
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, new_file_mode(path))  # mkstemp's 0600 would hide it from colleagues
         tifffile.imwrite(tmp, np.asarray(depth, dtype=np.float32))
         os.replace(tmp, path)
     except BaseException:
@@ -389,15 +383,10 @@ def check_labels(grasps: np.ndarray, shape: tuple[int, int], report: LabelReport
     """
     if len(grasps) == 0:
         return grasps
-    h, w = shape
-    limit = MAX_LABEL_DIAGONALS * math.hypot(h, w)
-    big = (grasps[:, geometry.OPENING] > limit) | (grasps[:, geometry.JAW] > limit)
-    x, y = grasps[:, geometry.X], grasps[:, geometry.Y]
-    mx, my = LABEL_MARGIN * w, LABEL_MARGIN * h
-    out = (x < -mx) | (x > w - 1 + mx) | (y < -my) | (y > h - 1 + my)
-    _count(report, "oversized_label", big)
-    _count(report, "outside_image", out & ~big)
-    return grasps[~big & ~out]
+    why = checks.grasp_reasons(grasps, shape)  # the grasp check every entry point shares
+    for reason in checks.GRASP_REASONS:
+        _count(report, reason, why == reason)
+    return grasps[why == ""]
 
 
 def parse_cornell_rectangles(text: str, path: str | os.PathLike = "<text>",
@@ -483,10 +472,13 @@ def parse_jacquard_grasps(text: str, path: str | os.PathLike = "<text>",
 
 
 def read_text(path: str | os.PathLike) -> str:
-    """A label file's text (undecodable bytes replaced), or DatasetError naming the file."""
+    """A label file's text (undecodable bytes replaced), or DatasetError naming the file
+    (also when it holds more than :data:`egagrasp.fileio.MAX_SIDE_FILE_BYTES`)."""
+    from egagrasp.fileio import read_text_bounded
+
     path = Path(path)
     try:
-        return path.read_text(errors="replace")
+        return read_text_bounded(path, what="label file", errors="replace")
     except OSError as exc:
         raise DatasetError(f"cannot read label file {path}: {exc}") from exc
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from egagrasp.data.guard import SkipLog, SkipUnreadable, collate
+from egagrasp.data.guard import BadItem, SkipLog, SkipUnreadable, collate
 from egagrasp.errors import DatasetError
 from egagrasp.grasp.geometry import format_jacquard, transform
 from egagrasp.grasp.metric import match_grasps
@@ -93,6 +93,11 @@ def evaluate(
     on each whole source frame with the dataset's camera intrinsics — and scores the grasps
     in source pixels against the labels as the files give them; ``auto`` = ``frame`` for
     camera-aware (``topdown``) models when ``optimize`` (outside training), else ``crop``.
+
+    Both protocols skip a frame whose files cannot be used — unreadable, no valid depth pixel,
+    implausible depth or intrinsics (:mod:`egagrasp.data.checks`) — warning once naming the
+    file, and count it by reason in ``skipped`` / ``skipped_items``; an error only when no
+    frame can be scored.
 
     ``iou_sweep``: more IoU thresholds to score the same predictions at (the angle limit
     kept), counted in ``EvalResult.by_iou``; each item records ``iou``, the best IoU of its
@@ -210,9 +215,25 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
     correct, items, jac_lines = 0, [], []
     t_net = t_post = t_pre = 0.0
     outside = 0
+    # as in the crop protocol: a frame whose files cannot be used (unreadable, no valid depth
+    # pixel, implausible depth or intrinsics: egagrasp.data.checks) is skipped, warned about
+    # once naming the file and counted by reason, never scored
+    skips = SkipLog(getattr(dataset, "item_ids", None))
+    no_labels: Counter = Counter()
     for i in idx.tolist():
-        raw = dataset.load_raw(i)
-        camera = dataset.camera(i) if prep.view == "topdown" else None
+        try:
+            raw = dataset.load_raw(i)
+            camera = _camera(dataset, i, raw) if prep.view == "topdown" else None
+        except (DatasetError, OSError) as exc:
+            skips.add([BadItem(int(i), getattr(exc, "reason", "unreadable_file"), str(exc))])
+            if bar is not None:
+                bar.update(1)
+            continue
+        if len(raw.grasps) == 0:  # nothing to score against: skipped, not counted as wrong
+            no_labels["image_without_grasps"] += 1
+            if bar is not None:
+                bar.update(1)
+            continue
         p = predictor.predict(raw.rgb, raw.depth, top_k=top_k, camera=camera,
                               depth_is_range=bool(getattr(dataset, "depth_is_range", False)))
         t_pre += p.ms_preprocess
@@ -240,6 +261,9 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text("".join(jac_lines))
     n = len(items)
+    if n == 0:
+        why = "; ".join(r["message"] for r in skips.rows()[:3]) or "no image has a label"
+        raise DatasetError(f"evaluate: none of the {len(idx)} images could be scored ({why})")
     warning = None
     if outside:
         lo, hi = predictor.trained_views["tilt_deg"]
@@ -250,8 +274,28 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
     return EvalResult(
         accuracy=correct / n, correct=int(correct), total=n, ms_network=t_net / n,
         ms_postprocess=t_post / n, batch_size=1,
-        skipped=dict(getattr(dataset, "skipped", {}) or {}), items=items,
-        view_warning=warning, views_outside=outside)
+        skipped=dict(Counter(getattr(dataset, "skipped", {}) or {}) + skips.counts()
+                     + no_labels),
+        items=items, skipped_items=skips.rows(), view_warning=warning, views_outside=outside)
+
+
+def _camera(dataset, i: int, raw) -> Any:
+    """Item ``i``'s intrinsics, checked against its image (:mod:`egagrasp.data.checks`); a
+    DatasetError naming the item when its camera file cannot be used."""
+    from egagrasp.data.checks import check_intrinsics
+
+    name = f"the camera of {dataset.item_ids[i]}"
+    try:
+        camera = dataset.camera(i)
+    except DatasetError:
+        raise
+    except ValueError as exc:  # a camera file that is not JSON, or lacks the intrinsics
+        raise DatasetError(f"{name}: {exc}") from None
+    image = raw.depth if raw.depth is not None else raw.rgb
+    h, w = image.shape[:2]
+    if (camera.width, camera.height) != (w, h):  # the top-down view rescales them so
+        camera = camera.resized(w, h)
+    return check_intrinsics(camera, w, h, owner=name, key=f"{name}: {{}}")
 
 
 def check_thresholds(iou_thresholds: Sequence[float], angle_threshold_deg: float) -> None:

@@ -30,6 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from egagrasp.data import checks
 from egagrasp.data.preprocess import (
     CropWindow,
     check_inputs,
@@ -504,7 +505,10 @@ def read_frame(rgb_path: str | os.PathLike | None, depth_path: str | os.PathLike
 
     Raises:
         DatasetError: a file is missing or unreadable, or the sizes disagree (the message
-            names the file).
+            names the file); :class:`~egagrasp.data.checks.InputError` (a DatasetError) for
+            the frame checks every entry point shares: 8-bit or millimetre depth, no valid
+            depth pixel, intrinsics implausible for the image (principal point outside it,
+            focal lengths outside 0.2–5× its longer side).
     """
     camera = read_camera(camera_json) if camera_json is not None else None
     rgb = _read_rgb(Path(rgb_path)) if rgb_path is not None else None
@@ -512,23 +516,22 @@ def read_frame(rgb_path: str | os.PathLike | None, depth_path: str | os.PathLike
     if depth_path is not None:
         path = Path(depth_path)
         raw = _read_depth_array(path)
-        if raw.dtype.kind == "f":
-            depth = raw.astype(np.float32)
-        elif raw.dtype.kind in "ui":
-            scale = float((camera or {}).get("depth_scale") or 0.001)
-            depth = (raw.astype(np.float64) * scale).astype(np.float32)
-        else:
-            raise DatasetError(f"depth image {path} has unsupported type {raw.dtype}")
-        with np.errstate(invalid="ignore"):
-            depth[~(depth > 0)] = np.nan
+        # the checks every entry point shares (egagrasp.data.checks): 16-bit or float,
+        # metres, a valid pixel, a plausible median
+        scale = None if raw.dtype.kind == "f" else (camera or {}).get("depth_scale") or 0.001
+        where = f"depth_scale of camera file {camera_json}" if camera_json is not None else \
+            "depth_scale (default 0.001)"
+        depth = checks.depth_to_metres(raw, scale, f"depth image {path}", scale_name=where,
+                                       path=path, scale_range=(0.0, 10.0))
+        depth = checks.check_depth(depth, f"depth image {path}", path=path, fix=(
+            "write float depth in metres, or a 16-bit PNG in units of camera.json's "
+            "depth_scale"))
     if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape:
         raise DatasetError(f"{rgb_path} is {rgb.shape[1]}×{rgb.shape[0]} but {depth_path} is "
                            f"{depth.shape[1]}×{depth.shape[0]}: register the depth to the "
                            "colour image first")
-    if camera is not None and "width" in camera and "height" in camera:
-        shape = rgb.shape[:2] if rgb is not None else None if depth is None else depth.shape
-        if shape is not None and (int(camera["height"]), int(camera["width"])) != shape:
-            raise DatasetError(f"camera file {camera_json} describes a {camera['width']}×"
-                               f"{camera['height']} image but the frame is {shape[1]}×"
-                               f"{shape[0]}: its intrinsics do not apply")
+    if camera is not None and (rgb is not None or depth is not None):  # width/height too
+        h, w = rgb.shape[:2] if rgb is not None else depth.shape
+        checks.check_intrinsics(camera, w, h, owner=f"camera file {camera_json}",
+                                key=f"camera file {camera_json}: {{}}", path=camera_json)
     return rgb, depth, camera

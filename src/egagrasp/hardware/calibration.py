@@ -79,6 +79,68 @@ class CalibrationError(EgaGraspError, ValueError):
     """Calibration input is missing, malformed or degenerate."""
 
 
+#: the largest translation (m) of a loaded transform: a robot cell is a few metres across;
+#: anything larger is a unit mistake (mm for m) or a corrupted file
+MAX_TRANSLATION_M = 10.0
+#: the most samples a calibration file may say it used
+MAX_SAMPLES = 100_000
+RESIDUAL_KEYS = ("translation_mm_rms", "rotation_deg_rms", "translation_mm_max",
+                 "rotation_deg_max")
+RESIDUAL_LISTS = ("translation_mm", "rotation_deg")
+#: the keys of a calibration file (:meth:`HandEyeCalibration.to_dict`), by mode
+FILE_KEYS = ("format", "version", "mode", "method", "residual", "n_samples", "board",
+             "created", "meta")
+MODE_KEYS = {"eye_to_hand": ("T_base_camera", "T_tcp_board"),
+             "eye_in_hand": ("T_tcp_camera", "T_base_board")}
+
+
+def _kind(v: Any) -> str:
+    """What a JSON value is, for messages: ``a list [1, 2]``, ``a string 'abc'``."""
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean",
+             int: "an integer", float: "a number", type(None): "null"}
+    text = json.dumps(v, default=str) if not isinstance(v, float) else repr(v)
+    return f"{names.get(type(v), type(v).__name__)} {text[:40]}{'…' if len(text) > 40 else ''}"
+
+
+def _non_negative(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise CalibrationError(f"{where} must be a number ≥ 0, got {_kind(v)}")
+    try:
+        f = float(v)
+    except OverflowError:
+        f = float("inf")
+    if not (np.isfinite(f) and f >= 0):
+        raise CalibrationError(f"{where} must be a finite number ≥ 0, got {v!r}")
+    return f
+
+
+def check_loaded_transform(T: Any, name: str, max_translation_m: float = MAX_TRANSLATION_M
+                           ) -> np.ndarray:
+    """A 4×4 rigid transform read from a file (nested lists of numbers), its translation
+    inside ±``max_translation_m`` on every axis; ValueError naming ``name`` otherwise."""
+    rows = T if isinstance(T, list) else None
+    if rows is None or len(rows) != 4 or not all(isinstance(r, list) and len(r) == 4
+                                                 for r in rows):
+        raise ValueError(f"{name} must be a 4×4 matrix (4 lists of 4 numbers), got "
+                         f"{_kind(T)}")
+    for i, r in enumerate(rows):
+        for j, v in enumerate(r):
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ValueError(f"{name}[{i}][{j}] must be a number, got {_kind(v)}")
+    try:
+        M = np.array(rows, dtype=np.float64)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"{name} holds a number beyond the float range") from None
+    M = check_transform(M, name)
+    t = M[:3, 3]
+    if np.abs(t).max() > max_translation_m:
+        axis = "xyz"[int(np.abs(t).argmax())]
+        raise ValueError(f"{name} translation {axis} = {t[int(np.abs(t).argmax())]:.4g} m is "
+                         f"outside ±{max_translation_m:g} m: no robot cell is that large (a "
+                         "unit mistake, mm for m?)")
+    return M
+
+
 def _mode(mode: str) -> Mode:
     m = mode.replace("-", "_")
     if m not in ("eye_to_hand", "eye_in_hand"):
@@ -305,11 +367,28 @@ class Residual:
                 "translation_mm": self.translation_mm, "rotation_deg": self.rotation_deg}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Residual:
-        return cls(float(d["translation_mm_rms"]), float(d["rotation_deg_rms"]),
-                   float(d["translation_mm_max"]), float(d["rotation_deg_max"]),
-                   [float(v) for v in d.get("translation_mm", [])],
-                   [float(v) for v in d.get("rotation_deg", [])])
+    def from_dict(cls, d: Any, where: str = "residual") -> Residual:
+        """A residual from its :meth:`to_dict`; CalibrationError naming ``where`` and the key
+        for anything missing, unknown, not a number, negative or non-finite."""
+        if not isinstance(d, dict):
+            raise CalibrationError(f"{where} must be an object {{{', '.join(RESIDUAL_KEYS)}, "
+                                   f"translation_mm?, rotation_deg?}}, got {_kind(d)}")
+        unknown = sorted(set(d) - set(RESIDUAL_KEYS) - set(RESIDUAL_LISTS))
+        if unknown:
+            raise CalibrationError(f"{where} has unknown key(s) {unknown}; known: "
+                                   f"{[*RESIDUAL_KEYS, *RESIDUAL_LISTS]}")
+        missing = [k for k in RESIDUAL_KEYS if k not in d]
+        if missing:
+            raise CalibrationError(f"{where} lacks {missing}")
+        values = [_non_negative(d[k], f"{where}.{k}") for k in RESIDUAL_KEYS]
+        lists = []
+        for k in RESIDUAL_LISTS:
+            v = d.get(k, [])
+            if not isinstance(v, list) or len(v) > MAX_SAMPLES:
+                raise CalibrationError(f"{where}.{k} must be a list of at most {MAX_SAMPLES} "
+                                       f"numbers (one per sample), got {_kind(v)}")
+            lists.append([_non_negative(x, f"{where}.{k}[{i}]") for i, x in enumerate(v)])
+        return cls(*values, *lists)
 
     def __str__(self) -> str:
         return (f"{self.translation_mm_rms:.2f} mm / {self.rotation_deg_rms:.3f}° RMS "
@@ -366,28 +445,70 @@ class HandEyeCalibration:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "calibration") -> HandEyeCalibration:
+    def from_dict(cls, d: Any, source: str = "calibration") -> HandEyeCalibration:
+        """A calibration from its :meth:`to_dict` (or a minimal ``{"T_base_camera": …}``).
+        Every key is checked; CalibrationError naming ``source`` and the key: unknown keys,
+        the other mode's transforms, transforms that are not rigid 4×4 or translate more
+        than :data:`MAX_TRANSLATION_M`, and optional fields of the wrong type or range."""
         if not isinstance(d, dict):
-            raise CalibrationError(f"{source}: expected a JSON object")
-        if d.get("format", FORMAT) != FORMAT:
-            raise CalibrationError(f"{source}: format {d.get('format')!r} is not {FORMAT!r}")
-        mode = d.get("mode") or ("eye_in_hand" if "T_tcp_camera" in d else "eye_to_hand")
-        mode = _mode(mode)
-        cam, brd = (("T_base_camera", "T_tcp_board") if mode == "eye_to_hand"
-                    else ("T_tcp_camera", "T_base_board"))
+            raise CalibrationError(f"{source}: expected a JSON object, got {_kind(d)}")
+
+        def bad(key: str, expected: str) -> CalibrationError:
+            return CalibrationError(f"{source}: {key} must be {expected}, got {_kind(d[key])}")
+
+        if "format" in d and d["format"] != FORMAT:
+            raise bad("format", repr(FORMAT))
+        if "version" in d and (isinstance(d["version"], bool) or d["version"] != 1):
+            raise bad("version", "1")
+        mode = d.get("mode")
+        if mode is None:
+            mode = "eye_in_hand" if "T_tcp_camera" in d else "eye_to_hand"
+        elif mode not in MODE_KEYS:
+            raise bad("mode", "eye_to_hand or eye_in_hand")
+        cam, brd = MODE_KEYS[mode]
+        other = MODE_KEYS["eye_in_hand" if mode == "eye_to_hand" else "eye_to_hand"]
+        unknown = sorted(set(d) - {*FILE_KEYS, cam, brd})
+        if unknown:
+            wrong = [k for k in unknown if k in other]
+            if wrong:
+                raise CalibrationError(f"{source}: {wrong} belong to an "
+                                       f"{'eye_in_hand' if mode == 'eye_to_hand' else 'eye_to_hand'}"
+                                       f" calibration, but mode is {mode} (needs {cam!r})")
+            raise CalibrationError(f"{source}: unknown key(s) {unknown}; known: "
+                                   f"{sorted({*FILE_KEYS, cam, brd})}")
         if cam not in d:
             raise CalibrationError(f"{source}: an {mode} calibration needs {cam!r} (4×4)")
         try:
-            T = check_transform(d[cam], cam)
-            Tb = check_transform(d[brd], brd) if d.get(brd) is not None else None
+            T = check_loaded_transform(d[cam], cam)
+            Tb = check_loaded_transform(d[brd], brd) if d.get(brd) is not None else None
         except ValueError as exc:
             raise CalibrationError(f"{source}: {exc}") from None
-        res = Residual.from_dict(d["residual"]) if d.get("residual") else None
-        meta = dict(d.get("meta") or {})
+        method = d.get("method", "manual")
+        if not isinstance(method, str) or not 0 < len(method) <= 64:
+            raise bad("method", "a solver name (a string)")
+        res = None
+        if d.get("residual") is not None:
+            res = Residual.from_dict(d["residual"], f"{source}: residual")
+        n = d.get("n_samples", 0)
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= MAX_SAMPLES:
+            raise bad("n_samples", f"an integer in 0..{MAX_SAMPLES}")
+        board = d.get("board")
+        if board is not None:
+            if not isinstance(board, dict):
+                raise bad("board", "an object (the board of egagrasp calibrate) or null")
+            try:
+                BoardSpec.from_dict(board)
+            except (CalibrationError, TypeError, ValueError) as exc:
+                raise CalibrationError(f"{source}: board: {exc}") from None
+        meta = d.get("meta")
+        if meta is not None and not isinstance(meta, dict):
+            raise bad("meta", "an object (free-form information) or null")
+        meta = dict(meta or {})
         if "created" in d:
+            if not isinstance(d["created"], str):
+                raise bad("created", "a date string (ISO 8601)")
             meta["created"] = d["created"]
-        return cls(mode, T, Tb, str(d.get("method", "manual")), res, int(d.get("n_samples", 0)),
-                   d.get("board"), meta)
+        return cls(mode, T, Tb, method, res, n, board, meta)
 
     def save(self, path: str | os.PathLike) -> Path:
         path = Path(path)
@@ -399,13 +520,19 @@ class HandEyeCalibration:
 
 
 def _read_json(path: Path, missing: str, what: str) -> Any:
-    """Parsed JSON of ``path``; CalibrationError ``missing`` when absent, else naming ``what``."""
+    """Parsed JSON of ``path``; CalibrationError ``missing`` when absent, else naming ``what``
+    (also for a file over :data:`egagrasp.fileio.MAX_SIDE_FILE_BYTES`, nesting deeper than
+    :data:`egagrasp.fileio.MAX_JSON_DEPTH` levels, ``NaN``/``Infinity`` literals)."""
+    from egagrasp.fileio import read_text_bounded
+
+    from .robot import loads_finite_json
+
     try:
-        return json.loads(path.read_text())
+        return loads_finite_json(read_text_bounded(path, what="JSON file"))
     except FileNotFoundError:
         raise CalibrationError(missing) from None
     except (OSError, ValueError) as exc:
-        raise CalibrationError(f"cannot read {what}: {exc}") from exc
+        raise CalibrationError(f"cannot read {what}: {exc}") from None
 
 
 def load_calibration(path: str | os.PathLike) -> HandEyeCalibration:

@@ -13,7 +13,6 @@ reading) or a float TIFF in metres.  :func:`record` writes this layout from any 
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from pathlib import Path
@@ -88,16 +87,21 @@ class ReplayCamera:
             raise DatasetError(f"{cam_path} not found: a replay folder needs the intrinsics "
                                "(fx, fy, cx, cy, width, height, depth_scale)")
         self._camera_json = cam_path
-        raw = json.loads(cam_path.read_text())
-        if "width" not in raw or "height" not in raw:  # take the size from the first image
-            img = cv2.imread(str(self.pairs[0][0]), cv2.IMREAD_UNCHANGED)
+        from egagrasp.data.checks import check_intrinsics
+        from egagrasp.data.frames import read_camera_dict
+
+        raw = read_camera_dict(cam_path)  # a JSON object with fx, fy, cx, cy, or DatasetError
+        size = (raw.get("width"), raw.get("height"))
+        if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
+            img = cv2.imread(str(self.pairs[0][0]), cv2.IMREAD_UNCHANGED)  # the first image's
             if img is None:
-                raise DatasetError(f"cannot read {self.pairs[0][0]}")
-            raw = {**raw, "height": img.shape[0], "width": img.shape[1]}
-        try:
-            self._intrinsics = CameraIntrinsics.from_dict(raw)
-        except ValueError as exc:
-            raise DatasetError(f"{cam_path}: {exc}") from exc
+                raise DatasetError(f"cannot read {self.pairs[0][0]}: not an image OpenCV can "
+                                   f"decode (and {cam_path} gives no width and height)")
+            size = (img.shape[1], img.shape[0])
+        # plausible for that size (egagrasp.data.checks, as every entry point); every frame
+        # read is checked against its own size by read_frame
+        self._intrinsics = check_intrinsics(raw, *size, owner=f"camera file {cam_path}",
+                                            key=f"camera file {cam_path}: {{}}", path=cam_path)
         self.loop = loop
         self.index = 0
         mask = self.folder / "workspace_mask.png"

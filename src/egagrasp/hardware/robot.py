@@ -74,7 +74,11 @@ def _number(value: Any, name: str, low: float, high: float, unit: str,
     naming ``name``: not a number (bools and strings are not), not finite, out of range."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number ({unit}), got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ValueError(f"{name} must be a finite number in [{low:g}, {high:g}] {unit}, got "
+                         f"an integer of {len(str(abs(value)))} digits") from None
     bracket = "(" if open_low else "["
     if not np.isfinite(v) or v < low or v > high or (open_low and v == low):
         raise ValueError(f"{name} must be a finite number in {bracket}{low:g}, {high:g}] "
@@ -92,6 +96,17 @@ class _NonFinite:
 def _parse_float(text: str) -> float | _NonFinite:
     v = float(text)
     return v if np.isfinite(v) else _NonFinite(text)
+
+
+def _parse_int(text: str) -> int | _NonFinite:
+    """An integer literal; one beyond the float range (309+ digits) is as infinite as
+    ``1e999`` for every check that compares it with a float."""
+    v = int(text)
+    try:
+        float(v)
+    except OverflowError:
+        return _NonFinite(f"an integer of {len(text.lstrip('-'))} digits (beyond any float)")
+    return v
 
 
 def _non_finite_paths(data: Any, path: str = "") -> list[str]:
@@ -113,12 +128,23 @@ def loads_finite_json(text: str | bytes, source: str = "") -> Any:
         ValueError: safety.table_z is NaN: JSON has no NaN or Infinity ...
 
     Python's ``json`` accepts them by default, and ``z < NaN`` is false: a NaN limit would
-    silently turn its check off.
+    silently turn its check off.  A text nesting deeper than
+    :data:`egagrasp.fileio.MAX_JSON_DEPTH` levels is refused too (ValueError), before the
+    parser would recurse into a RecursionError.
     """
-    data = json.loads(text, parse_constant=_NonFinite, parse_float=_parse_float)
+    from egagrasp.fileio import MAX_JSON_DEPTH, json_depth_error
+
+    where = f"{source}: " if source else ""
+    why = json_depth_error(text)
+    if why:
+        raise ValueError(f"{where}{why}")
+    try:
+        data = json.loads(text, parse_constant=_NonFinite, parse_float=_parse_float,
+                          parse_int=_parse_int)
+    except RecursionError:  # only with a caller's stack already deep
+        raise ValueError(f"{where}it nests deeper than {MAX_JSON_DEPTH} levels") from None
     bad = _non_finite_paths(data)
     if bad:
-        where = f"{source}: " if source else ""
         raise ValueError(f"{where}{'; '.join(bad)}: JSON has no NaN or Infinity (RFC 8259): "
                          "give a finite number")
     return data
@@ -203,11 +229,13 @@ class SafetyLimits:
     @classmethod
     def from_file(cls, path: str | os.PathLike) -> SafetyLimits:
         """Read limits from a JSON file (the keys of :meth:`to_dict`; missing = default)."""
+        from egagrasp.fileio import read_text_bounded
+
         path = Path(path)
         try:
-            data = loads_finite_json(path.read_text())
+            data = loads_finite_json(read_text_bounded(path, what="safety limits file"))
         except (OSError, ValueError) as exc:
-            raise SafetyError(f"cannot read safety limits {path}: {exc}") from exc
+            raise SafetyError(f"cannot read safety limits {path}: {exc}") from None
         if isinstance(data, dict) and "safety" in data and isinstance(data["safety"], dict):
             data = data["safety"]
         try:

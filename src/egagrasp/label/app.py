@@ -19,20 +19,29 @@ Endpoints (frames are known by index only; no name or path comes from the client
 * ``DELETE /api/frames/{i}/grasps`` → back to "not labelled" (undo of a first change).
 
 Every 4xx leaves the files as they were: 404 unknown frame, 400 a body that is not JSON
-(``NaN``/``Infinity`` included), 413 a body over 1 MiB, 422 any other invalid content
-(see :func:`egagrasp.label.store.parse_put_body`).
+(``NaN``/``Infinity`` included) or nests deeper than 64 levels, 413 a body over 1 MiB, 422
+any other invalid content (see :func:`egagrasp.label.store.parse_put_body`), 403 a frame
+with a file that resolves to outside the folder (a link: never served) and any request whose
+``Host`` or ``Origin`` is not this server's (DNS rebinding: a page of another site that
+resolves its name to 127.0.0.1).  A write that fails answers 507 (no space: full disk,
+quota, file-size limit) or 403 (read-only folder), naming the file; the store refuses to
+start on a folder it cannot write.
 """
 
 from __future__ import annotations
 
 import asyncio
 import getpass
+import ipaddress
+import json
 import os
 import secrets
 import threading
 import time
+from collections.abc import Iterable
 from importlib import resources
 from typing import Any
+from urllib.parse import urlsplit
 
 from egagrasp.errors import EgaGraspError, require
 from egagrasp.label.store import LIMITS, LabelStore, StoreError
@@ -67,16 +76,112 @@ def page_html() -> bytes:
     return resources.files("egagrasp.label").joinpath("static/index.html").read_bytes()
 
 
+#: names every labelling server answers to (with the host it is bound to)
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+WILDCARDS = ("0.0.0.0", "::", "")
+
+
+def _name(host: str) -> str:
+    """A host name as compared: lower case, no trailing dot, IPv6 without brackets."""
+    return host.strip().lower().rstrip(".").removeprefix("[").removesuffix("]")
+
+
+def split_host(value: str) -> tuple[str, int | None] | None:
+    """``Host`` header → (name, port or None); None when it is not ``name[:port]``."""
+    value = value.strip()
+    if value.startswith("["):  # [IPv6]:port
+        name, sep, rest = value[1:].partition("]")
+        if not sep or (rest and not (rest.startswith(":") and rest[1:].isdigit())):
+            return None
+        return _name(name), int(rest[1:]) if rest else None
+    name, sep, port = value.rpartition(":")
+    if not sep:
+        return (_name(value), None) if value else None
+    if not port.isdigit() or ":" in name or not name:
+        return None
+    return _name(name), int(port)
+
+
+def allowed_host_names(hosts: Iterable[str]) -> tuple[frozenset[str], bool]:
+    """(names a request's Host may carry, whether any IP address may): the loopback names,
+    the bound ``hosts`` and, when one is a wildcard (0.0.0.0, ::), every IP literal (a
+    rebinding attack needs a domain name; the machine's addresses are not known here)."""
+    hosts = [str(h) for h in hosts]
+    names = frozenset({*LOOPBACK_NAMES, *(_name(h) for h in hosts if h not in WILDCARDS)})
+    return names, any(h in WILDCARDS for h in hosts)
+
+
+class HostCheck:
+    """ASGI middleware: 403 (JSON, naming the header) for a request whose ``Host`` is not
+    one of this server's names, or whose ``Origin`` (sent by browsers with every write and
+    every cross-origin read) is not this server's own origin — what a page of another site
+    sends when it makes the browser talk to 127.0.0.1 through DNS rebinding."""
+
+    def __init__(self, app: Any, names: frozenset[str], any_ip: bool) -> None:
+        self.app, self.names, self.any_ip = app, names, any_ip
+
+    def allowed(self, name: str) -> bool:
+        if name in self.names:
+            return True
+        if not self.any_ip:
+            return False
+        try:
+            ipaddress.ip_address(name)
+        except ValueError:
+            return False
+        return True
+
+    def refusal(self, headers: dict[bytes, bytes]) -> str | None:
+        host = headers.get(b"host", b"").decode("latin-1")
+        where = split_host(host)
+        if where is None or not self.allowed(where[0]):
+            return (f"refused: Host {host!r} is not a name of this server (allowed: "
+                    f"{', '.join(sorted(self.names))}"
+                    + (", any IP address" if self.any_ip else "")
+                    + "; egagrasp label --allow-host NAME adds one)")
+        origin = headers.get(b"origin")
+        if origin is None:
+            return None
+        text = origin.decode("latin-1")
+        try:
+            u = urlsplit(text)
+            theirs = (u.scheme, _name(u.hostname or ""), u.port or 80)
+        except ValueError:
+            theirs = None
+        if theirs != ("http", where[0], where[1] or 80):
+            return (f"refused: Origin {text!r} is not this server's origin "
+                    f"(http://{host}): requests of other sites' pages are not answered")
+        return None
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] == "http":
+            headers: dict[bytes, bytes] = {}
+            for k, v in scope.get("headers", []):
+                headers.setdefault(k.lower(), v)
+            why = self.refusal(headers)
+            if why:
+                body = json.dumps({"detail": why}).encode()
+                await send({"type": "http.response.start", "status": 403, "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode())]})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+
 def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | None = None,
-               top_k: int = 5, suggestions_from: str | None = None) -> Any:
+               top_k: int = 5, suggestions_from: str | None = None,
+               hosts: Iterable[str] = ("127.0.0.1",)) -> Any:
     """The FastAPI app of the labelling tool over the frame folder ``folder`` (module doc).
 
     Args:
-        folder: a frame folder (:mod:`egagrasp.data.frames`).
+        folder: a frame folder (:mod:`egagrasp.data.frames`); it must be writable.
         predictor: a :class:`~egagrasp.engine.predict.Predictor` for the suggestions, or None.
         user: recorded in each sidecar (default: the login name).
         top_k: suggestions per frame.
         suggestions_from: what the sidecar names as the suggestions' source (weights).
+        hosts: the host the server is bound to and other names it is reached by; requests
+            whose ``Host`` is none of these nor 127.0.0.1/localhost/::1 are refused (403).
     """
     fastapi = require("fastapi", "serve")
     from fastapi.responses import JSONResponse, Response
@@ -88,6 +193,9 @@ def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | Non
                        suggestions_from)
     app = fastapi.FastAPI(title="egagrasp label", version="1")
     app.state.store = store
+    names, any_ip = allowed_host_names(hosts)
+    app.state.allowed_hosts = names
+    app.add_middleware(HostCheck, names=names, any_ip=any_ip)
     html = page_html()
     max_body = LIMITS["max_body_bytes"]
 
@@ -99,6 +207,12 @@ def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | Non
     async def file_error(request: Any, exc: EgaGraspError) -> Any:
         # a frame file that cannot be read: the page shows the message (it names the file)
         return JSONResponse({"detail": str(exc)}, 500)
+
+    @app.exception_handler(OSError)
+    async def os_error(request: Any, exc: OSError) -> Any:
+        # reading a frame file failed below the readers (EIO, a file gone meanwhile)
+        return JSONResponse({"detail": f"cannot read {exc.filename or 'a frame file'}: "
+                             f"{exc.strerror or exc}"}, 500)
 
     @app.get("/")
     def page() -> Any:

@@ -21,9 +21,11 @@ two disagree (a crash between the two renames), the grasp file wins and the orig
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
+import tempfile
 import threading
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -33,12 +35,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from egagrasp.data.frames import FrameFiles, find_frames
+from egagrasp.data import io
+from egagrasp.data.frames import DEPTH_SUFFIXES, RGB_SUFFIX, FrameFiles, find_frames
 from egagrasp.errors import EgaGraspError
+from egagrasp.fileio import MAX_JSON_DEPTH, json_depth_error, read_bounded
 from egagrasp.grasp import geometry
 
-__all__ = ["GRASP_KEYS", "LIMITS", "LabelStore", "StoreError", "grasp_dicts",
-           "parse_put_body"]
+__all__ = ["GRASP_KEYS", "LIMITS", "LabelStore", "StoreError", "check_writable",
+           "grasp_dicts", "parse_put_body"]
 
 GRASP_KEYS = ("x", "y", "angle", "opening", "jaw")
 ORIGINS = ("suggestion", "drawn", "adjusted")
@@ -49,6 +53,12 @@ CENTRE_MARGIN = 0.25
 #: smallest opening and jaw (px): what the label file's two decimals keep apart from 0
 MIN_SIZE = 1.0
 OWN_SIDECAR_KEYS = ("user", "time", "tool", "suggestions_from", "grasps", "rejected")
+#: the largest colour image served as it is (a 4K PNG is ~25 MB)
+MAX_IMAGE_BYTES = 256 << 20
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: OSError numbers of a write → the HTTP status answered: no space (507), not allowed (403)
+NO_SPACE = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+NOT_ALLOWED = {errno.EACCES, errno.EPERM, errno.EROFS}
 
 
 class StoreError(EgaGraspError, ValueError):
@@ -70,14 +80,21 @@ def _reject_constant(name: str) -> Any:
 
 
 def loads_body(raw: bytes) -> Any:
-    """JSON of a request body; 400 for anything that is not strict JSON (NaN, Infinity)."""
+    """JSON of a request body; 400 for anything that is not strict JSON (NaN, Infinity) or
+    nests deeper than :data:`egagrasp.fileio.MAX_JSON_DEPTH` levels (the parser recurses)."""
     if len(raw) > LIMITS["max_body_bytes"]:
         raise StoreError(f"request body of {len(raw)} bytes exceeds the limit of "
                          f"{LIMITS['max_body_bytes']} bytes", 413)
+    why = json_depth_error(raw)
+    if why:
+        raise StoreError(f"the body is not JSON this tool reads: {why}", 400)
     try:
         return json.loads(raw, parse_constant=_reject_constant)
     except StoreError:
         raise
+    except RecursionError:  # only with a stack already deep: the bound above comes first
+        raise StoreError(f"the body is not JSON this tool reads: it nests deeper than "
+                         f"{MAX_JSON_DEPTH} levels", 400) from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise StoreError(f"the body is not JSON: {exc}", 400) from None
 
@@ -188,6 +205,43 @@ def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
+def write_error(exc: OSError, path: Path, what: str = "write", done: str = "") -> StoreError:
+    """A failed write of ``path`` as a StoreError: 507 no space (full disk, quota, file-size
+    limit), 403 not allowed (read-only folder or file system), else 500; the message names
+    the file and says what was (not) changed."""
+    status = 507 if exc.errno in NO_SPACE else 403 if exc.errno in NOT_ALLOWED else 500
+    why = exc.strerror or str(exc)
+    return StoreError(f"cannot {what} {path}: {why} (errno {exc.errno}); "
+                      + (done or "nothing was changed"), status)
+
+
+def check_writable(folders: list[Path] | Path) -> None:
+    """Make sure files can be created and written in each folder (labels are saved next to
+    their frames): StoreError (403 not allowed, 507 no space) naming the folder, else
+    nothing.  A probe file is written, flushed to disk and removed."""
+    for folder in [folders] if isinstance(folders, Path) else folders:
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=".egagrasp-label-probe-", dir=folder)
+        except OSError as exc:
+            raise _folder_error(exc, folder) from None
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(b"x")  # one byte: a full disk has no block for it
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as exc:
+            raise _folder_error(exc, folder) from None
+        finally:
+            Path(tmp).unlink(missing_ok=True)
+
+
+def _folder_error(exc: OSError, folder: Path) -> StoreError:
+    status = 507 if exc.errno in NO_SPACE else 403
+    return StoreError(f"cannot write to the frame folder {folder}: {exc.strerror or exc} "
+                      "(labels are saved next to the frames: make it writable, free some "
+                      "space, or copy the frames to a folder you can write)", status)
+
+
 class LabelStore:
     """The frames of ``folder`` and their labels (module doc).
 
@@ -207,6 +261,8 @@ class LabelStore:
         if not self.frames:
             raise StoreError(f"no frames in {self.folder}: expected <prefix>_RGB.png and/or "
                              "<prefix>_depth.png files (see egagrasp.data.frames)", 404)
+        self.root = self.folder.resolve()
+        check_writable(sorted({ff.folder for ff in self.frames}))
         self.user = str(user)
         self.suggest = suggest
         self.suggestions_from = suggestions_from
@@ -222,13 +278,41 @@ class LabelStore:
         return len(self.frames)
 
     def frame(self, i: int) -> FrameFiles:
+        """Frame ``i``'s files: 404 for an unknown index, 403 when one of its files resolves
+        to outside the folder (a link: never read nor served, see :meth:`outside`)."""
+        ff = self._known(i)
+        why = self.outside(ff)
+        if why:
+            raise StoreError(why, 403)
+        return ff
+
+    def _known(self, i: int) -> FrameFiles:
         if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(self.frames):
             raise StoreError(f"no frame {i!r}: the folder has frames 0..{len(self.frames) - 1}",
                              404)
         return self.frames[i]
 
+    def outside(self, ff: FrameFiles) -> str | None:
+        """Why a frame's files may not be used: one of them (images, camera file, labels,
+        sidecar) resolves to a path outside the folder, e.g. a link to a file elsewhere
+        (None: all inside).  Checked on every request: links can appear while serving."""
+        suffixes = (RGB_SUFFIX, *DEPTH_SUFFIXES, "_camera.json", "_grasps.txt", "_failed.txt",
+                    "_labels.json")
+        for p in (*(ff.folder / f"{ff.prefix}{s}" for s in suffixes), ff.folder / "camera.json"):
+            if not os.path.lexists(p):
+                continue
+            try:
+                inside = p.resolve().is_relative_to(self.root)
+            except (OSError, RuntimeError):  # a link loop
+                inside = False
+            if not inside:
+                rel = p.relative_to(self.folder) if p.is_relative_to(self.folder) else p
+                return (f"{rel.as_posix()} resolves to a file outside the frame folder "
+                        f"{self.folder} (a link?): refused, frame files must lie inside it")
+        return None
+
     def name(self, i: int) -> str:
-        ff = self.frame(i)
+        ff = self._known(i)
         rel = ff.folder.relative_to(self.folder) if ff.folder != self.folder else None
         return ff.prefix if rel is None else f"{rel.as_posix()}/{ff.prefix}"
 
@@ -245,19 +329,30 @@ class LabelStore:
             self._counts[i] = len(ff.read_grasps()) if ff.grasps.is_file() else None
         return self._counts[i]
 
-    def labelled(self) -> int:
-        return sum(self.count(i) is not None for i in range(len(self.frames)))
-
     def progress(self) -> dict[str, int]:
         return {"labelled": self.labelled(), "total": len(self.frames)}
 
+    def labelled(self) -> int:
+        return sum(self._count_or_none(i) is not None for i in range(len(self.frames)))
+
+    def _count_or_none(self, i: int) -> int | None:
+        try:
+            return self.count(i)
+        except StoreError:  # a refused frame (a link to outside) counts as not labelled
+            return None
+
     def summary(self) -> list[dict[str, Any]]:
-        """``[{"index", "name", "labelled", "n_grasps"}, …]`` of every frame."""
+        """``[{"index", "name", "labelled", "n_grasps", "refused"?}, …]`` of every frame
+        (``refused``: why the frame's files are not served)."""
         out = []
         for i in range(len(self.frames)):
-            n = self.count(i)
-            out.append({"index": i, "name": self.name(i), "labelled": n is not None,
-                        "n_grasps": n or 0})
+            why = self.outside(self.frames[i])
+            n = None if why else self.count(i)
+            row: dict[str, Any] = {"index": i, "name": self.name(i), "labelled": n is not None,
+                                   "n_grasps": n or 0}
+            if why:
+                row["refused"] = why
+            out.append(row)
         return out
 
     def info(self, i: int) -> dict[str, Any]:
@@ -312,8 +407,11 @@ class LabelStore:
         """Frame ``i``'s colour image as PNG (a grey rendering of the depth without one)."""
         ff = self.frame(i)
         if ff.rgb is not None:
-            return ff.rgb.read_bytes() if ff.rgb.suffix.lower() == ".png" else _png(
-                cv2.cvtColor(ff.read()[0], cv2.COLOR_RGB2BGR))
+            data = read_bounded(ff.rgb, MAX_IMAGE_BYTES, "colour image")
+            if data.startswith(PNG_MAGIC):
+                return data
+            # not a PNG whatever its name: served only as the PNG of what it decodes to
+            return _png(cv2.cvtColor(io.read_rgb(ff.rgb), cv2.COLOR_RGB2BGR))
         _, depth, _ = ff.read()
         grey = 255 - _normalised(depth)
         return _png(np.where(np.isfinite(depth), grey, 0).astype(np.uint8))
@@ -341,9 +439,16 @@ class LabelStore:
             side.update({"user": self.user, "time": _now(), "tool": "egagrasp label",
                          "suggestions_from": self.suggestions_from, "grasps": records,
                          "rejected": rejected})
-            ff.write_grasps(grasps)  # the labels first: they win when the two disagree
-            ff.write_sidecar(side)
+            try:  # the labels first: they win when the two disagree
+                ff.write_grasps(grasps)
+            except OSError as exc:  # atomic: the old file is untouched
+                raise write_error(exc, ff.grasps) from None
             self._counts[i] = len(grasps)
+            try:
+                ff.write_sidecar(side)
+            except OSError as exc:
+                raise write_error(exc, ff.sidecar, done=f"the grasps were saved to "
+                                  f"{ff.grasps}, their origins read as unknown") from None
         return self.info(i)
 
     def clear(self, i: int) -> dict[str, Any]:
@@ -351,11 +456,19 @@ class LabelStore:
         and this tool's sidecar keys (the sidecar goes when nothing else is left in it)."""
         ff = self.frame(i)
         with self._lock:
-            ff.grasps.unlink(missing_ok=True)
-            other = {k: v for k, v in ff.read_sidecar().items() if k not in OWN_SIDECAR_KEYS}
-            if other:
-                ff.write_sidecar(other)
-            else:
-                ff.sidecar.unlink(missing_ok=True)
+            try:
+                ff.grasps.unlink(missing_ok=True)
+            except OSError as exc:
+                raise write_error(exc, ff.grasps, "remove") from None
             self._counts[i] = None
+            done = f"{ff.grasps} was removed (the frame reads as not labelled)"
+            other = {k: v for k, v in ff.read_sidecar().items() if k not in OWN_SIDECAR_KEYS}
+            try:
+                if other:
+                    ff.write_sidecar(other)
+                else:
+                    ff.sidecar.unlink(missing_ok=True)
+            except OSError as exc:
+                raise write_error(exc, ff.sidecar, "write" if other else "remove",
+                                  done) from None
         return self.info(i)

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from egagrasp.grasp import geometry
+from egagrasp.hardware.calibration import MAX_TRANSLATION_M
 from egagrasp.hardware.poses import (
     check_transform,
     from_pose_vector,
@@ -72,10 +73,14 @@ def parse_pose(value: Any, name: str = "pose") -> np.ndarray:
         raise ValueError(f"{name} must hold numbers, got {value!r}")
     try:
         arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{name} must hold numbers, got {value!r}") from None
     if arr.shape in ((4, 4), (6,), (3,)) and not np.isfinite(arr).all():
         raise ValueError(f"{name} has non-finite values: {arr.tolist()}")
+    xyz = arr[:3, 3] if arr.shape == (4, 4) else arr[:3] if arr.shape in ((6,), (3,)) else None
+    if xyz is not None and np.abs(xyz).max() > MAX_TRANSLATION_M:
+        raise ValueError(f"{name}: position {[float(f'{v:.4g}') for v in xyz]} m is outside "
+                         f"±{MAX_TRANSLATION_M:g} m: no robot cell is that large (mm for m?)")
     try:
         if arr.shape == (4, 4):
             return check_transform(arr, name)
@@ -210,12 +215,14 @@ def read_cell(path: str | os.PathLike) -> dict[str, Any]:
     defaults above the caps, a Robotiq stroke narrower than ``max_width_m``.  Returns the
     parsed sections (plain JSON values; an absent section is absent).
     """
+    from egagrasp.fileio import read_text_bounded
+
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_text_bounded(path, what="cell file")
     except FileNotFoundError:
         raise ValueError(f"cell file {path} not found") from None
-    except OSError as exc:
+    except (OSError, ValueError) as exc:  # FileTooLargeError, undecodable bytes
         raise ValueError(f"cannot read cell file {path}: {exc}") from None
     try:
         data = loads_finite_json(text)

@@ -8,7 +8,8 @@ centre (the median of the valid neighbours where the pixel is a hole) and
 :func:`egagrasp.camera.grasp_to_pose` (pixel + depth → ``p_camera``; angle + opening →
 closing direction, yaw and metric width for any camera orientation) → with ``T_base_camera``
 (hand-eye calibration), the pose in the robot base frame.  Grasps without depth, or outside
-the workspace mask, are dropped with their reason.
+the workspace mask, are dropped with their reason; so is every grasp of a frame where nothing
+stands on the fitted support ("no object above the support", :mod:`egagrasp.data.checks`).
 """
 
 from __future__ import annotations
@@ -87,6 +88,9 @@ class Plan:
             ``distance_m`` (camera centre to the plane), ``tilt_deg`` (optical axis to the
             plane's normal) and ``warning`` (:func:`egagrasp.topdown.view_outside`: a view
             outside the model's training range, else None); None for crop models.
+        support: whether anything stands on the fitted support
+            (:meth:`egagrasp.data.checks.SupportCheck.to_dict`: ``object``, ``area_cm2``,
+            ``message`` "no object above the support: …"); None when it was not checked.
     """
 
     grasps: list[PlannedGrasp]
@@ -95,6 +99,7 @@ class Plan:
     dropped: list[dict[str, Any]] = field(default_factory=list)
     ms: float = 0.0
     table: dict[str, Any] | None = None
+    support: dict[str, Any] | None = None
 
     @property
     def best(self) -> PlannedGrasp | None:
@@ -112,6 +117,7 @@ class Plan:
             "timing_ms": {"preprocess": _r(p.ms_preprocess, 1), "network": _r(p.ms_network, 1),
                           "postprocess": _r(p.ms_postprocess, 1), "total": _r(self.ms, 1)},
             "table": self.table,
+            "support": self.support,
         }
 
 
@@ -130,13 +136,18 @@ class GraspPlanner:
         workspace_mask: bool H×W, True where grasps may be (e.g. the table region).
         depth_radius: hole-filling window (px) for the depth at a grasp centre.
         candidates: image grasps requested from the network before dropping (≥ top_k).
+        require_object: plan no grasp where nothing stands on the fitted support
+            (:func:`egagrasp.data.checks.object_above_support`: ≥ 5 cm² of the top-down
+            view more than 1 cm above it); every network grasp is then dropped with the
+            reason "no object above the support: …".  Camera-aware models are checked on
+            their own view; crop models on a 5-mm view of the frame built for the check.
     """
 
     def __init__(self, predictor: Any, intrinsics: CameraIntrinsics | None = None,
                  T_base_camera: np.ndarray | None = None, top_k: int = 5,
                  approach: Literal["auto", "vertical", "camera"] = "auto",
                  workspace_mask: np.ndarray | None = None, depth_radius: int = 3,
-                 candidates: int | None = None) -> None:
+                 candidates: int | None = None, require_object: bool = True) -> None:
         if approach not in ("auto", "vertical", "camera"):
             raise ValueError(f"approach must be 'auto', 'vertical' or 'camera', got "
                              f"{approach!r}")
@@ -152,6 +163,7 @@ class GraspPlanner:
             np.asarray(workspace_mask, dtype=bool)
         self.depth_radius = int(depth_radius)
         self.candidates = max(int(candidates or 3 * self.top_k), self.top_k)
+        self.require_object = bool(require_object)
 
     def _intrinsics(self, frame: Frame) -> CameraIntrinsics:
         k = self.intrinsics or frame.intrinsics
@@ -184,9 +196,14 @@ class GraspPlanner:
         out: list[PlannedGrasp] = []
         dropped: list[dict[str, Any]] = []
         h, w = frame.shape
+        support = _support(frame, k, pred, mask) if self.require_object else None
+        nothing = support is not None and support.get("object") is False
         for g, s in zip(pred.grasps, pred.scores, strict=True):
             u, v = float(g[geometry.X]), float(g[geometry.Y])
             info = {"pixel": [round(u, 2), round(v, 2)], "score": round(float(s), 5)}
+            if nothing:
+                dropped.append({**info, "reason": support["message"]})
+                continue
             c, r = int(round(u)), int(round(v))
             if not (0 <= c < w and 0 <= r < h):
                 dropped.append({**info, "reason": "outside the image"})
@@ -211,6 +228,30 @@ class GraspPlanner:
 
             table = table_summary(view.plane, getattr(self.predictor, "trained_views", None))
         return Plan(out, pred, None if T is None else T.copy(), dropped,
-                    1000 * (time.perf_counter() - t0), table)
+                    1000 * (time.perf_counter() - t0), table, support)
 
     __call__ = plan
+
+
+#: metres per pixel of the view built for the support check of crop models
+SUPPORT_CHECK_RESOLUTION = 0.005
+
+
+def _support(frame: Frame, k: CameraIntrinsics, pred: Any, mask: np.ndarray | None
+             ) -> dict[str, Any]:
+    """Whether anything stands on the support (:func:`egagrasp.data.checks.
+    object_above_support`) in the prediction's top-down view, or — crop models — in a coarse
+    view of the frame; ``{"object": None, "message": why}`` when no view can be built."""
+    from egagrasp.data.checks import object_above_support
+
+    view = getattr(pred, "view", None)
+    if view is None:
+        from egagrasp.topdown import Workspace, topdown_view
+
+        try:
+            view = topdown_view(frame.depth, k, resolution=SUPPORT_CHECK_RESOLUTION,
+                                workspace=None if mask is None else Workspace(mask=mask))
+        except ValueError as exc:
+            return {"object": None, "message": f"support not checked: {exc}"}
+    height = view.height if view.ground is None else view.height + view.ground
+    return object_above_support(height, view.resolution, view.allowed).to_dict()

@@ -24,8 +24,11 @@ Endpoints:
 
 Input is validated before anything is allocated from it (``.npy`` headers and raw
 ``shape`` fields against the body length and the pixel limits, PNG/JPEG/TIFF sizes from
-their headers), then encodings, dtypes, depth units, the minimum frame size and the
-intrinsics (principal point inside the image, focal lengths 0.2–5× the longer image side).
+their headers), then encodings, dtypes, depth units and values, the minimum frame size and
+the intrinsics (principal point inside the image, focal lengths 0.2–5× the longer image side):
+the checks every entry point shares (:mod:`egagrasp.data.checks`), in the same words.  A
+valid frame with nothing standing on the support is answered 200 with no grasp and
+``support.message`` "no object above the support: …" (the planner's check).
 A bad request is answered 4xx with a message in ``detail``, never 500: 400 for a body that
 is not JSON (``NaN``/``Infinity`` included), 411 without ``Content-Length``, 413 for a body
 or an image over the limits, 422 for valid JSON with invalid content, 503 (with
@@ -53,6 +56,7 @@ import cv2
 import numpy as np
 
 from egagrasp.camera import CameraIntrinsics
+from egagrasp.data import checks
 from egagrasp.errors import require
 from egagrasp.hardware.protocols import make_frame
 from egagrasp.hardware.robot import loads_finite_json
@@ -297,69 +301,22 @@ def decode_depth(field: Any, limits: ServiceLimits, scale: float | None = None) 
     if a.ndim != 2:
         raise RequestError(f"depth must have one channel (H×W), got shape {list(a.shape)}")
     limits.check_size("depth", a.shape[1], a.shape[0])
-    if a.dtype.kind in "ui":
-        if a.dtype not in (np.uint16, np.uint32, np.int32):
-            raise RequestError(f"integer depth must be 16-bit (device units), got {a.dtype}")
-        if scale is None:
-            raise RequestError("integer depth needs depth.scale (metres per unit, e.g. 0.001 "
-                               "for millimetres)")
-        if isinstance(scale, bool) or not (isinstance(scale, (int, float))
-                                           and math.isfinite(scale) and 0 < scale <= 1):
-            raise RequestError(f"depth.scale must be metres per unit in (0, 1], got {scale!r}")
-        d = a.astype(np.float32) * np.float32(scale)
-    elif a.dtype.kind == "f":
-        if scale is not None and (isinstance(scale, bool) or scale != 1):
-            raise RequestError("float depth is metres: leave depth.scale out")
-        d = a.astype(np.float32)
-    else:
-        raise RequestError(f"depth must be uint16 or float, got {a.dtype}")
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(d) & (d > 0)
-    if not valid.any():
-        raise RequestError("depth has no valid pixel (all 0/NaN)")
-    if np.any(d[np.isfinite(d)] < 0):
-        raise RequestError("depth has negative values")
-    median = float(np.median(d[valid]))
-    if median > 20.0:
-        raise RequestError(f"depth looks like millimetres (median {median:.0f}): send metres, "
-                           "or integer depth with depth.scale")
-    if median < 0.02:
-        raise RequestError(f"depth median {median:.4f} m is implausible (wrong depth.scale?)")
-    d[~valid] = np.nan
-    return d
+    try:  # the checks every entry point shares (egagrasp.data.checks)
+        d = checks.depth_to_metres(a, scale, "depth")
+        return checks.check_depth(d, "depth", negative="refuse",
+                                  fix="send metres, or integer depth with depth.scale")
+    except checks.InputError as exc:
+        raise RequestError(str(exc)) from None
 
 
 def _intrinsics(d: Any, w: int, h: int, limits: ServiceLimits) -> CameraIntrinsics:
     """Intrinsics of a w×h image: finite numbers, principal point inside the image
     (−0.5 … size − 0.5, pixel centres), fx and fy within ``limits.focal_range`` × the longer
     side."""
-    if not isinstance(d, dict):
-        raise RequestError("intrinsics must be an object {fx, fy, cx, cy[, width, height]}")
-    vals = {}
-    for k in ("fx", "fy", "cx", "cy"):
-        v = d.get(k)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise RequestError(f"intrinsics.{k} must be a number (pixels), got {v!r}")
-        vals[k] = float(v)
-    for k, actual in (("width", w), ("height", h)):
-        if k in d and (isinstance(d[k], bool) or d[k] != actual):
-            raise RequestError(f"intrinsics.{k} = {d[k]} but the image is {w}×{h}")
-    for k, size in (("cx", w), ("cy", h)):
-        if not -0.5 <= vals[k] <= size - 0.5:
-            raise RequestError(f"intrinsics.{k} = {vals[k]:g} is outside the image (the "
-                               f"principal point must lie in [-0.5, {size - 0.5:g}] for "
-                               f"{w}×{h})")
-    lo, hi = (f * max(w, h) for f in limits.focal_range)
-    for k in ("fx", "fy"):
-        if not lo <= vals[k] <= hi:
-            raise RequestError(f"intrinsics.{k} = {vals[k]:g} px is implausible for a {w}×{h} "
-                               f"image (allowed {lo:g}–{hi:g} px: "
-                               f"{limits.focal_range[0]:g}–{limits.focal_range[1]:g}× the "
-                               "longer side)")
-    try:
-        return CameraIntrinsics(w, h, **vals)
-    except ValueError as exc:
-        raise RequestError(f"intrinsics: {exc}") from None
+    try:  # the checks every entry point shares (egagrasp.data.checks)
+        return checks.check_intrinsics(d, w, h, focal_range=limits.focal_range)
+    except (checks.InputError, ValueError) as exc:
+        raise RequestError(str(exc)) from None
 
 
 def parse_body(raw: bytes) -> dict[str, Any]:
