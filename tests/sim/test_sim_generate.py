@@ -120,3 +120,63 @@ def test_candidates_fit_the_gripper_as_a_tilted_camera_executes_them():
     # the same draws, only the too-wide ones gone
     key = lambda rows: sorted(map(tuple, np.round(rows, 6)))  # noqa: E731
     assert key(checked) == key(plain[widths <= limit])
+
+
+@pytest.mark.parametrize("layout, index", [("isolated", 3), ("clutter", 1)])
+def test_precheck_refuses_only_what_the_full_trial_calls_a_collision(layout, index):
+    """Today's labelling (approach pre-check, visual-less restores) against every candidate
+    simulated as the first generator did, on the same settled scene: the same outcome for
+    every candidate, and the pre-check refused some (so the comparison means something)."""
+    from egagrasp.sim.generate import _randomised_frame, label_candidates
+    from egagrasp.sim.gripper import Gripper
+    from egagrasp.sim.policies import sample_candidates
+    from egagrasp.sim.scenes import build_scene
+    from egagrasp.sim.world import World
+
+    config = GenerateConfig(scenes=10, layout=layout, seed=5, domain="random")
+    plan = config.plan(index)
+    outcomes = {}
+    for precheck in (False, True):  # each in a freshly built world, as generate_scene is
+        with World() as world:
+            scene = build_scene(world, plan)
+            gripper = Gripper(world)
+            frame, _ = _randomised_frame(world, scene, plan, "tiny")
+            grasps, targets = sample_candidates(
+                frame.seg, frame.perfect_depth, frame.intrinsics, scene.bodies,
+                plan.rng("candidates"), 40, T_world_camera=frame.T_world_camera)
+            poses = [world.pose(b) for b in scene.bodies]
+            outcomes[precheck] = label_candidates(world, gripper, frame, scene.bodies, grasps,
+                                                  targets, "vertical", precheck=precheck)
+            # the settled scene is left behind (its poses go into _scene.json)
+            assert all(np.allclose(world.pose(b), T)
+                       for b, T in zip(scene.bodies, poses, strict=True))
+    full, fast = outcomes[False], outcomes[True]
+    assert fast == full
+    assert full.count("collision_on_approach") >= 3 and full.count("success") >= 3
+
+
+def test_depth_is_stored_as_16_bit_png_within_a_twentieth_of_a_millimetre(tmp_path):
+    from egagrasp.data import io
+    from egagrasp.data.frames import encode_depth_png
+    from egagrasp.sim.generate import DEPTH_SCALE
+
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.2, 4.0, (60, 80)).astype(np.float32)
+    depth[5, 5], depth[6, 6], depth[7, 7] = np.nan, 0.0, 7.0  # holes, beyond 6.55 m
+    path = tmp_path / "x_stereo_depth.png"
+    path.write_bytes(encode_depth_png(depth, DEPTH_SCALE, path))
+    back = io.read_depth(path, depth_scale=DEPTH_SCALE)
+    ok = np.isfinite(depth) & (depth > 0) & (depth < 6.5)
+    assert np.abs(back[ok] - depth[ok]).max() <= DEPTH_SCALE / 2 + 1e-7
+    assert np.isnan(back[5, 5]) and np.isnan(back[6, 6]) and np.isnan(back[7, 7])
+
+
+def test_a_randomised_scene_takes_under_a_megabyte_per_labelled_image(tmp_path):
+    s = generate(tmp_path, GenerateConfig(scenes=2, seed=3, candidates=12, domain="random"),
+                 progress=False)
+    assert s.labelled >= 1
+    files = [p for p in tmp_path.rglob("*") if p.is_file() and p.parent != tmp_path]
+    assert not any(p.suffix == ".tiff" for p in files)
+    assert sum(p.stat().st_size for p in files) / s.labelled < 1_000_000
+    cam = json.loads(next(tmp_path.rglob("*_camera.json")).read_text())
+    assert cam["depth_scale"] == 1e-4

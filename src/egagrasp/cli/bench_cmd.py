@@ -1,4 +1,4 @@
-"""``egagrasp bench models|data|train|inference|camera|service|startup|label``: measure and print; with
+"""``egagrasp bench models|data|train|inference|camera|service|startup|label|generate``: measure and print; with
 ``--update-docs``, also record the table into docs/benchmarks.md."""
 
 from __future__ import annotations
@@ -69,6 +69,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     cm.add_argument("--repeats", type=int, default=3)
     _common(cm)
     cm.set_defaults(func=_camera)
+
+    gn = bsub.add_parser("generate", help="sim generate: labelled images per minute, today's "
+                         "labelling vs the first generator's on the same scenes, and what the "
+                         "approach pre-check refused")
+    gn.add_argument("--scenes", type=int, default=40)
+    gn.add_argument("--workers", type=int, default=2)
+    gn.add_argument("--layout", choices=("isolated", "nonclutter", "clutter"),
+                    default="isolated")
+    gn.add_argument("--domain", choices=("fixed", "random"), default="random")
+    gn.add_argument("--candidates", type=int, default=48)
+    gn.add_argument("--seed", type=int, default=1234)
+    _common(gn)
+    gn.set_defaults(func=_generate)
 
     ft = bsub.add_parser("finetune", help="wall time of a few-shot fine-tune (train --init) "
                          "on N frames of a folder dataset")
@@ -181,6 +194,17 @@ def _data(args) -> int:
         f"{targets['ms_per_call']:.3f} | – | – |",
     ]
     return _emit(args, "data", rows, "\n".join(lines))
+
+
+def _generate(args) -> int:
+    from egagrasp.bench.generate import bench_generate
+
+    if args.scenes < 1 or args.workers < 1:
+        raise ValueError(f"need --scenes ≥ 1 and --workers ≥ 1, got {args.scenes}, "
+                         f"{args.workers}")
+    rows, md = bench_generate(args.scenes, args.workers, args.layout, args.seed,
+                              args.candidates, args.domain)
+    return _emit(args, "generate", rows, md)
 
 
 def _finetune(args) -> int:

@@ -1,4 +1,4 @@
-"""``egagrasp sim generate|benchmark``: simulated datasets and the pick-and-place benchmark.
+"""``egagrasp sim generate|manifest|benchmark``: simulated datasets and the pick-and-place benchmark.
 
 Thin: parses options and calls :func:`egagrasp.sim.generate.generate` and
 :func:`egagrasp.sim.benchmark.run_benchmark` (pybullet is imported only when a command runs).
@@ -57,6 +57,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-progress", action="store_true")
     g.add_argument("--json", action="store_true", help="print the summary as JSON")
     g.set_defaults(func=_generate)
+
+    m = ssub.add_parser("manifest", help="join the folders of sim generate --shard i/N runs "
+                        "into one dataset (checks they are the shards of one run)")
+    m.add_argument("roots", nargs="+", help="generated folders (one per shard, or shared)")
+    m.add_argument("--out", required=True,
+                   help="manifest file to write (.json); train/evaluate --root MANIFEST")
+    m.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    m.set_defaults(func=_manifest)
 
     b = ssub.add_parser("benchmark", help="simulated pick-and-place success of a model or a "
                         "baseline policy")
@@ -134,6 +142,27 @@ def _generate(args) -> int:
               f"grasps, {d['grasps']} verified grasps in {d['seconds']:.1f} s with "
               f"{d['workers']} worker(s): {d['labelled_images_per_minute']:.1f} labelled "
               f"images/min")
+    return 0
+
+
+def _manifest(args) -> int:
+    from egagrasp.sim.shards import write_manifest
+
+    doc = write_manifest(args.roots, args.out)
+    if args.json:
+        print(json.dumps(doc))
+        return 0
+    t = doc["totals"]
+    for s in doc["shards"]:
+        print(f"shard {s['shard']}: {s['done']}/{s['assigned']} scenes, {s['labelled']} "
+              f"labelled, {s['grasps']} grasps ({s['root'] or 'missing'})")
+    state = "complete" if doc["complete"] else (
+        f"incomplete: {doc['scenes'] - t.get('done', 0)} scenes to go"
+        + (f", shards {', '.join(doc['missing_shards'])} missing" if doc["missing_shards"]
+           else ""))
+    print(f"wrote {args.out}: {t.get('done', 0)} scenes, {t.get('labelled', 0)} labelled "
+          f"images, {t.get('grasps', 0)} grasps in {len(doc['roots'])} folder(s); {state}")
+    print(f"train with: egagrasp train --dataset folder --root {args.out} …")
     return 0
 
 

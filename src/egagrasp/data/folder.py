@@ -4,7 +4,9 @@ Any folder tree of ``<prefix>_grasps.txt`` files (lines ``x;y;θ;w;h``, θ in de
 :func:`egagrasp.data.io.parse_jacquard_grasps`) with siblings
 
 * ``<prefix>_RGB.png`` (needed when the model uses RGB),
-* ``<prefix>_<depth>_depth.tiff`` (``depth='perfect'`` or ``'stereo'``) or, failing that,
+* ``<prefix>_<depth>_depth.tiff`` (``depth='perfect'`` or ``'stereo'``; float32 metres) or
+  ``<prefix>_<depth>_depth.png`` (16-bit, ``depth_scale`` of ``<prefix>_camera.json``: what
+  ``sim generate`` writes) or, failing that,
   ``<prefix>_depth.tiff`` — float32 metres — or the 16-bit ``<prefix>_depth.png`` / ``.npy``
   of a frame folder (:mod:`egagrasp.data.frames`, units of its camera.json's
   ``depth_scale``) (needed when the model uses depth),
@@ -38,7 +40,9 @@ class FolderDataset(ImageGraspDataset):
     """Jacquard-format folder tree as a :class:`~egagrasp.data.base.GraspDataset`.
 
     Args:
-        root: top folder (searched recursively for ``*_grasps.txt``).
+        root: top folder (searched recursively for ``*_grasps.txt``), or a manifest file
+            that joins several such folders (the shards of ``sim generate``, see
+            :func:`read_manifest`).
         prep: preprocessing (``crop_size=None`` = full short side of each image).
         depth: which depth file: ``perfect`` | ``stereo`` (``_<depth>_depth.tiff``), falling
             back to ``_depth.tiff``.
@@ -55,16 +59,21 @@ class FolderDataset(ImageGraspDataset):
         if depth not in ("perfect", "stereo"):
             raise ValueError(f"depth must be 'perfect' or 'stereo', got {depth!r}")
         root = Path(root).expanduser()
-        if not root.is_dir():
+        roots = read_manifest(root) if root.is_file() else [root]
+        if not root.is_file() and not root.is_dir():
             raise self._not_found(root)
-        labels = sorted(root.rglob(f"*{SUFFIX}"))
+        # sorted by the path inside its root, so the shards of a manifest list their frames
+        # in the order one folder of the same scenes would
+        labels = sorted(((r, label) for r in roots for label in r.rglob(f"*{SUFFIX}")),
+                        key=lambda rl: rl[1].relative_to(rl[0]).as_posix())
         if not labels:
             raise self._not_found(root)
         self.root = root
+        self.roots = tuple(roots)
         self.depth_kind = depth
         skipped: Counter = Counter()
         items = []
-        for label in labels:
+        for base, label in labels:
             prefix = label.name[: -len(SUFFIX)]
             grasps, report = io.read_jacquard_grasps(label)
             failed = label.with_name(f"{prefix}_failed.txt")
@@ -76,6 +85,7 @@ class FolderDataset(ImageGraspDataset):
                 continue
             rgb = label.with_name(f"{prefix}_RGB.png")
             depth_path = next((p for p in (label.with_name(f"{prefix}_{depth}_depth.tiff"),
+                                           label.with_name(f"{prefix}_{depth}_depth.png"),
                                            label.with_name(f"{prefix}_depth.tiff"),
                                            label.with_name(f"{prefix}_depth.png"),
                                            label.with_name(f"{prefix}_depth.npy"))
@@ -107,10 +117,10 @@ class FolderDataset(ImageGraspDataset):
             n_neg = 0 if negatives is None else len(negatives)
             if not add_labels(report, len(grasps) or n_neg, skipped):
                 continue
-            rel = label.parent.relative_to(root).as_posix()
+            rel = label.parent.relative_to(base).as_posix()
             items.append(ItemSpec(
                 item_id=prefix if rel == "." else f"{rel}/{prefix}",
-                object_id=label.parent.name if rel != "." else root.name,
+                object_id=label.parent.name if rel != "." else base.name,
                 label=label, grasps=grasps,
                 rgb=rgb if rgb.is_file() else None, depth=depth_path,
                 mask=mask if mask.is_file() else None, shape=None if shape == (0, 0) else shape,
@@ -118,12 +128,52 @@ class FolderDataset(ImageGraspDataset):
                 failed=failed if failed.is_file() else None,
                 partial=_partial(label, prefix)))
         super().__init__(items, prep, augment=augment, cache_dir=cache_dir, cache=cache,
-                         seed=seed, roots=(root,), skipped=skipped, options={"depth": depth})
+                         seed=seed, roots=tuple(roots), skipped=skipped,
+                         options={"depth": depth})
 
     @classmethod
     def _not_found(cls, root: Path) -> DatasetError:
         return DatasetError(f"dataset not found at {root}: expected *{SUFFIX} files "
                             f"({cls.layout})")
+
+
+#: ``format`` of a manifest that joins several generated folders (``egagrasp sim manifest``)
+MANIFEST_FORMAT = "egagrasp-sim-manifest"
+
+
+def read_manifest(path: str | os.PathLike) -> list[Path]:
+    """The dataset folders a manifest lists (``egagrasp.sim.shards.write_manifest``),
+    resolved against the manifest's folder; each must exist."""
+    import json
+
+    from egagrasp.fileio import json_depth_error, read_text_bounded
+
+    path = Path(path)
+    try:
+        text = read_text_bounded(path, what="dataset manifest")
+        why = json_depth_error(text)
+        if why:
+            raise ValueError(why)
+        doc = json.loads(text)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"cannot read dataset manifest {path}: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != MANIFEST_FORMAT:
+        raise DatasetError(f"{path} is not a dataset manifest: expected \"format\": "
+                           f"\"{MANIFEST_FORMAT}\" (a dataset root is a folder or a "
+                           "manifest written by egagrasp sim manifest)")
+    roots = doc.get("roots")
+    if not isinstance(roots, list) or not roots or not all(isinstance(r, str) for r in roots):
+        raise DatasetError(f"{path}: \"roots\" must be a non-empty list of folder paths")
+    out = []
+    for r in roots:
+        folder = (path.parent / r).resolve()
+        if not folder.is_dir():
+            raise DatasetError(f"{path}: listed dataset folder {r!r} is not a folder "
+                               f"({folder})")
+        out.append(folder)
+    if len(set(out)) != len(out):
+        raise DatasetError(f"{path}: a dataset folder is listed twice")
+    return out
 
 
 def _depth_scale(label: Path, prefix: str) -> float:

@@ -32,6 +32,11 @@ import numpy as np
 from egagrasp.camera import CameraIntrinsics
 
 #: camera models: (full width, height, fx at that size, render width)
+#: what a randomised scene looks like: bumped whenever :func:`draw_domain` (or what it
+#: draws) changes the scenes of a seed, so ``sim generate`` refuses to resume a folder
+#: of the earlier version (recorded in ``generate.json`` from version 2 on)
+DOMAIN_VERSION = 1
+
 CAMERAS = {
     "kinect": (640, 480, 585.0, 640),
     "d435-720p": (1280, 720, 910.0, 640),

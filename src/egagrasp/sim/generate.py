@@ -3,8 +3,8 @@
 Layout on disk (read by :class:`egagrasp.data.FolderDataset`)::
 
     OUT/<folder>/<scene>_<tag>_RGB.png            colour image (materials applied)
-    OUT/<folder>/<scene>_<tag>_perfect_depth.tiff  float32 z-depth, metres (simulator truth)
-    OUT/<folder>/<scene>_<tag>_stereo_depth.tiff   float32 metres, stereo camera model, holes NaN
+    OUT/<folder>/<scene>_<tag>_perfect_depth.png   uint16 z-depth in 0.1 mm (simulator truth)
+    OUT/<folder>/<scene>_<tag>_stereo_depth.png    uint16 0.1 mm, stereo camera model, 0 = hole
     OUT/<folder>/<scene>_<tag>_mask.png            object mask (255 = object)
     OUT/<folder>/<scene>_<tag>_seg.png             per-object index (k = objects[k-1] in json)
     OUT/<folder>/<scene>_<tag>_grasps.txt          x;y;θ;w;h lines (CRLF), only if any grasp
@@ -33,14 +33,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from egagrasp.data.frames import encode_png
+from egagrasp.data.frames import encode_depth_png, encode_png
 from egagrasp.fileio import atomic_write_bytes
 from egagrasp.grasp import geometry
 
 from .scenes import KINDS, plan_scene
 
-SUFFIXES = ("_RGB.png", "_perfect_depth.tiff", "_stereo_depth.tiff", "_mask.png", "_seg.png",
+SUFFIXES = ("_RGB.png", "_perfect_depth.png", "_stereo_depth.png", "_mask.png", "_seg.png",
             "_grasps.txt", "_camera.json", "_scene.json")
+
+#: metres per unit of the 16-bit depth PNGs: 0.1 mm steps up to 6.55 m (the simulated
+#: cameras see at most 4 m), a rounding error of at most 0.05 mm — far below the stereo
+#: model's noise (about 1 mm at 0.5 m) — in about a quarter of a float32 TIFF's bytes
+DEPTH_SCALE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -118,13 +123,15 @@ def _worker_sim(size: int, tilt_deg: float, renderer: str = "auto", domain: str 
     return _WORKER["world"], _WORKER["camera"]
 
 
-def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) -> dict:
-    """Build, render, label (simulated trials) and write scene ``index``; returns its stats."""
-    from .gripper import Gripper, attempt_grasp
+def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
+                   precheck: bool = True) -> dict:
+    """Build, render, label (simulated trials) and write scene ``index``; returns its stats
+    (``precheck``: see :func:`label_candidates`; the labels are the same either way)."""
+    from .gripper import Gripper
     from .policies import sample_candidates
     from .scenes import build_scene
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     plan = config.plan(index)
     world, camera = _worker_sim(config.size, config.tilt_deg, config.renderer, config.domain,
                                 config.distance_m)
@@ -145,18 +152,10 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
                                         scene.bodies, plan.rng("candidates"), config.candidates,
                                         T_world_camera=frame.T_world_camera,
                                         approach=config.approach)
-    state = world.save_state()
-    keep, reasons = [], Counter()
-    for g, target in zip(grasps, targets, strict=True):
-        world.restore_state(state)
-        res, _ = attempt_grasp(world, gripper, g, frame.perfect_depth, frame.intrinsics,
-                               frame.T_world_camera, config.approach, objects=scene.bodies)
-        ok = res.success and world.objects.get(int(target)) in res.picked
-        reasons["success" if ok else (res.reason if not res.success else "other_object")] += 1
-        if ok:
-            keep.append(g)
-    world.restore_state(state)
-    world.remove_state(state)
+    outcomes = label_candidates(world, gripper, frame, scene.bodies, grasps, targets,
+                                config.approach, precheck=precheck)
+    keep = [g for g, o in zip(grasps, outcomes, strict=True) if o == "success"]
+    reasons = Counter(outcomes)
     t_label = time.perf_counter()
 
     folder, prefix = scene_paths(root, plan)
@@ -165,22 +164,27 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
     seg_idx = np.zeros(frame.seg.shape, np.uint8)
     for b, k in index_of.items():
         seg_idx[frame.seg == b] = k
-    from egagrasp.data.io import write_depth
-
+    folder.mkdir(parents=True, exist_ok=True)
     _atomic_bytes(Path(f"{base}_RGB.png"), encode_png(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
-    write_depth(f"{base}_perfect_depth.tiff", np.nan_to_num(frame.perfect_depth, nan=0.0))
-    write_depth(f"{base}_stereo_depth.tiff", frame.depth)
+    for kind, depth in (("perfect", frame.perfect_depth), ("stereo", frame.depth)):
+        path = Path(f"{base}_{kind}_depth.png")
+        _atomic_bytes(path, encode_depth_png(depth, DEPTH_SCALE, path))
     _atomic_bytes(Path(f"{base}_mask.png"), encode_png(np.where(seg_idx > 0, 255, 0).astype(np.uint8)))
     _atomic_bytes(Path(f"{base}_seg.png"), encode_png(seg_idx))
-    camera_json = {**frame.intrinsics.to_dict(), "depth_units": "float32 TIFF, metres (z-depth)"}
+    camera_json = {**frame.intrinsics.to_dict(), "depth_scale": DEPTH_SCALE,
+                   "depth_units": "_perfect/_stereo_depth.png are uint16 z-depth; metres = "
+                                  "value * depth_scale; 0 = no reading"}
     _atomic_bytes(Path(f"{base}_camera.json"), (json.dumps(camera_json, indent=1) + "\n").encode())
     if keep:
         text = geometry.format_jacquard(np.array(keep))
         _atomic_bytes(Path(f"{base}_grasps.txt"), text.encode())
     stats = {"scene": plan.name, "index": int(index), "grasps": len(keep),
              "candidates": int(len(grasps)), "outcomes": dict(reasons),
+             "candidate_outcomes": outcomes,
              "s_build_render": t_render - t0, "s_label": t_label - t_render,
-             "s_total": time.perf_counter() - t0}
+             "s_total": time.perf_counter() - t0,
+             # this process's CPU seconds: what the scene costs on an idle core
+             "cpu_s": time.process_time() - c0}
     meta = {"format": "egagrasp-sim-scene", "version": 1, **scene.to_dict(world),
             "camera": {"intrinsics": frame.intrinsics.to_dict(),
                        "T_world_camera": frame.T_world_camera.tolist()},
@@ -192,6 +196,55 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike) 
         obj["seg_index"] = index_of[obj["body"]]
     _atomic_bytes(Path(f"{base}_scene.json"), (json.dumps(meta, indent=1) + "\n").encode())
     return stats
+
+
+def label_candidates(world, gripper, frame, bodies, grasps, targets, approach: str,
+                     precheck: bool = True) -> list[str]:
+    """The outcome of each candidate's grasp trial from the settled scene: ``success`` (its
+    target object in the bin), ``other_object`` or the trial's reason of failure.
+
+    Every trial starts from the same restored state, so the outcomes do not depend on the
+    order or on each other.  With ``precheck`` (the default) the approach of every candidate
+    is checked first, kinematically and without a restore between them
+    (:func:`~.gripper.approach_clear`): one that collides is ``collision_on_approach``
+    without any physics; and the restored worlds carry no visual shapes (the same physics,
+    bit for bit).  ``precheck=False`` simulates every candidate as the first generator did
+    (kept to measure the two against each other: ``egagrasp bench generate``).  The world
+    is left in the settled state.
+    """
+    from egagrasp.camera import NoDepthError, grasp_to_pose
+
+    from .gripper import approach_clear, attempt_grasp
+
+    outcomes: list[str] = []
+    world.visuals = not precheck  # from here on only physics: restores skip visual shapes
+    try:
+        state = world.save_state()
+        clear = [True] * len(grasps)
+        if precheck:
+            world.restore_state(state)
+            for k, g in enumerate(grasps):
+                try:
+                    pose = grasp_to_pose(g, frame.perfect_depth, frame.intrinsics,
+                                         frame.T_world_camera, approach=approach)
+                except NoDepthError:
+                    pose = None  # the trial's no_grasp: let it say so
+                clear[k] = pose is None or approach_clear(world, gripper, pose)
+        for g, target, ok_approach in zip(grasps, targets, clear, strict=True):
+            if not ok_approach:
+                outcomes.append("collision_on_approach")
+                continue
+            world.restore_state(state)
+            res, _ = attempt_grasp(world, gripper, g, frame.perfect_depth, frame.intrinsics,
+                                   frame.T_world_camera, approach, objects=bodies)
+            ok = res.success and world.objects.get(int(target)) in res.picked
+            outcomes.append("success" if ok else
+                            (res.reason if not res.success else "other_object"))
+        world.restore_state(state)  # the settled poses (recorded in _scene.json)
+        world.remove_state(state)
+    finally:
+        world.visuals = True
+    return outcomes
 
 
 def _randomised_frame(world, scene, plan, renderer: str):
@@ -223,8 +276,8 @@ def _randomised_frame(world, scene, plan, renderer: str):
 
 
 def _run_one(args):
-    config, index, root = args
-    return generate_scene(config, index, root)
+    config, index, root, precheck = args
+    return generate_scene(config, index, root, precheck)
 
 
 # ---------------------------------------------------------------------------- a dataset
@@ -274,10 +327,15 @@ SETTINGS = "generate.json"
 def settings_of(config: GenerateConfig) -> dict:
     """The settings that decide what a scene looks like (all but the number of scenes)."""
     # the default kinds and distance are left out, so folders made before they existed
-    # still resume
-    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()
-            if k != "scenes" and not (k == "kinds" and tuple(v) == KINDS)
-            and not (k == "distance_m" and v == 0.8)}
+    # still resume; so is the randomised domain's first version
+    from .domain import DOMAIN_VERSION
+
+    out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()
+           if k != "scenes" and not (k == "kinds" and tuple(v) == KINDS)
+           and not (k == "distance_m" and v == 0.8)}
+    if config.domain == "random" and DOMAIN_VERSION != 1:
+        out["domain_version"] = DOMAIN_VERSION
+    return out
 
 
 def check_settings(root: Path, config: GenerateConfig, force: bool = False) -> None:
@@ -301,7 +359,7 @@ def check_settings(root: Path, config: GenerateConfig, force: bool = False) -> N
 
 def generate(root: str | os.PathLike, config: GenerateConfig, workers: int = 1,
              shard: str | None = None, progress: bool = True,
-             force: bool = False) -> GenerateSummary:
+             force: bool = False, precheck: bool = True) -> GenerateSummary:
     """Generate ``config.scenes`` scenes (this shard's share) into ``root``, skipping done
     ones; ``workers`` processes each run their own World.  The settings are recorded in
     ``root/generate.json``; a rerun with other settings is refused unless ``force``."""
@@ -314,6 +372,10 @@ def generate(root: str | os.PathLike, config: GenerateConfig, workers: int = 1,
     root.mkdir(parents=True, exist_ok=True)
     check_settings(root, config, force)
     i, n = parse_shard(shard)
+    if shard:
+        from .shards import write_shard_record
+
+        write_shard_record(root, settings_of(config), config.scenes, i, n)
     mine = list(range(i, config.scenes, n))
     todo = [k for k in mine if not is_done(root, config.plan(k))]
     summary = GenerateSummary(skipped=len(mine) - len(todo), workers=max(int(workers), 1))
@@ -331,7 +393,7 @@ def generate(root: str | os.PathLike, config: GenerateConfig, workers: int = 1,
     try:
         if summary.workers == 1 or len(todo) <= 1:
             for k in todo:
-                record(generate_scene(config, k, root))
+                record(generate_scene(config, k, root, precheck))
         else:
             import multiprocessing as mp
 
@@ -340,7 +402,7 @@ def generate(root: str | os.PathLike, config: GenerateConfig, workers: int = 1,
             methods = mp.get_all_start_methods()
             ctx = mp.get_context("fork" if "fork" in methods else "spawn")
             with ctx.Pool(summary.workers) as pool:
-                jobs = [(config, k, str(root)) for k in todo]
+                jobs = [(config, k, str(root), precheck) for k in todo]
                 for stats in pool.imap_unordered(_run_one, jobs):
                     record(stats)
     finally:

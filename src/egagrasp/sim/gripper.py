@@ -126,7 +126,7 @@ class Gripper:
                                           collisionFramePosition=[0, 0, palm_z])
         palm_vis = p.createVisualShape(pb.GEOM_BOX, halfExtents=list(PALM),
                                        visualFramePosition=[0, 0, palm_z],
-                                       rgbaColor=[0.2, 0.2, 0.2, 1])
+                                       rgbaColor=[0.2, 0.2, 0.2, 1]) if world.visuals else -1
         half = [FINGER_THICKNESS / 2, PAD_WIDTH / 2, FINGER_LENGTH / 2]
         fz = TCP_ABOVE_TIPS - FINGER_LENGTH / 2
         cols, viss = [], []
@@ -136,7 +136,8 @@ class Gripper:
                                                collisionFramePosition=off))
             viss.append(p.createVisualShape(pb.GEOM_BOX, halfExtents=half,
                                             visualFramePosition=off,
-                                            rgbaColor=[0.6, 0.6, 0.65, 1]))
+                                            rgbaColor=[0.6, 0.6, 0.65, 1])
+                        if world.visuals else -1)
         self.body = p.createMultiBody(
             baseMass=0.5, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
             basePosition=list(PARK), baseInertialFramePosition=[0, 0, 0],
@@ -266,6 +267,51 @@ def tcp_target(pose: GraspPose, opening: float, params: GripperParams) -> np.nda
     return T
 
 
+def _approach(gripper: Gripper, pose: GraspPose, opening: float, T_grasp: np.ndarray) -> bool:
+    """The trial's straight guarded approach (kinematic: teleports and contact checks, no
+    physics step), fingers open at ``opening``; False = a collision on the way (the trial
+    ends there), True = the gripper stands where the approach stopped."""
+    prm = gripper.params
+    approach = T_grasp[:3, 2]
+    gripper._set_fingers(opening / 2)
+    n = max(int(np.ceil(prm.pregrasp / prm.approach_step)), 1)
+    last = None
+    for i in range(n + 1):
+        T = T_grasp.copy()
+        T[:3, 3] = T_grasp[:3, 3] - approach * prm.pregrasp * (1 - i / n)
+        gripper.teleport(T)
+        if gripper.in_contact():
+            # stopped by a contact: fine when the fingertips already reach far enough below
+            # the observed surface (resting on what supports the object), else a collision
+            # (a finger or the palm on the object or a neighbour)
+            tips = (0.0 if last is None else float((last[:3, 3] - pose.p_base) @ approach)
+                    + TCP_ABOVE_TIPS)
+            if last is None or tips < prm.min_tip_depth:
+                return False
+            gripper.teleport(last)
+            return True
+        last = T
+    return True
+
+
+def approach_clear(world: World, gripper: Gripper, pose: GraspPose | None) -> bool:
+    """Would :func:`execute_grasp` get past its approach (no ``collision_on_approach``)?
+
+    The trial's own approach code, run without a physics step, so it needs no restored
+    state between candidates: ``sim generate`` asks it of every candidate in the settled
+    scene and simulates only those that pass (a False here is exactly the trial's
+    ``collision_on_approach``; measured in ``egagrasp bench generate``).  The gripper is
+    parked again."""
+    if pose is None:
+        return False
+    prm = gripper.params
+    opening = float(np.clip(pose.width_m + prm.margin, prm.min_opening, MAX_OPENING))
+    try:
+        return _approach(gripper, pose, opening, tcp_target(pose, opening, prm))
+    finally:
+        gripper.park()
+
+
 def execute_grasp(world: World, gripper: Gripper, pose: GraspPose | None,
                   objects=None) -> TrialResult:
     """Run one grasp trial (module doc) and return its outcome; the gripper is parked again.
@@ -280,28 +326,11 @@ def execute_grasp(world: World, gripper: Gripper, pose: GraspPose | None,
         return TrialResult(False, "no_grasp")
     opening = float(np.clip(pose.width_m + prm.margin, prm.min_opening, MAX_OPENING))
     T_grasp = tcp_target(pose, opening, prm)
-    approach = T_grasp[:3, 2]
     result = TrialResult(False, "missed", opening=opening, T_world_tcp=T_grasp.tolist())
     try:
-        gripper._set_fingers(opening / 2)
-        n = max(int(np.ceil(prm.pregrasp / prm.approach_step)), 1)
-        last = None
-        for i in range(n + 1):  # straight guarded approach: kinematic, contact-checked
-            T = T_grasp.copy()
-            T[:3, 3] = T_grasp[:3, 3] - approach * prm.pregrasp * (1 - i / n)
-            gripper.teleport(T)
-            if gripper.in_contact():
-                # stopped by a contact: fine when the fingertips already reach far enough
-                # below the observed surface (resting on what supports the object), else a
-                # collision (a finger or the palm on the object or a neighbour)
-                tips = (0.0 if last is None else float((last[:3, 3] - pose.p_base) @ approach)
-                        + TCP_ABOVE_TIPS)
-                if last is None or tips < prm.min_tip_depth:
-                    result.reason = "collision_on_approach"
-                    return result
-                gripper.teleport(last)
-                break
-            last = T
+        if not _approach(gripper, pose, opening, T_grasp):
+            result.reason = "collision_on_approach"
+            return result
         gripper._close()
         if gripper.opening() < 1e-3 or not gripper.between_fingers():
             result.reason = "missed"
@@ -353,5 +382,6 @@ def attempt_grasp(world: World, gripper: Gripper, grasp, depth, intrinsics,
     return execute_grasp(world, gripper, pose, objects), pose
 
 
-__all__ = ["Gripper", "GripperParams", "TrialResult", "execute_grasp", "attempt_grasp",
+__all__ = ["Gripper", "GripperParams", "TrialResult", "approach_clear", "execute_grasp",
+           "attempt_grasp",
            "tcp_target", "gripper_pose", "REASONS", "MAX_OPENING", "PAD_WIDTH"]

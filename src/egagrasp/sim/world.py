@@ -183,6 +183,10 @@ class World:
         self._states: dict[int, dict] = {}
         self._next_state = 0
         self._hooks: list[tuple] = []
+        #: build bodies with visual shapes; False for worlds that only simulate (the label
+        #: trials of ``sim generate``): the same collision shapes, masses and body ids,
+        #: so the same physics, in about half a restore's time — nothing can be rendered
+        self.visuals = True
         self.reset()
 
     # ------------------------------------------------------------------ lifecycle
@@ -263,7 +267,7 @@ class World:
         p = self.p
         col = p.createCollisionShape(self.pb.GEOM_BOX, halfExtents=list(half_extents))
         vis = p.createVisualShape(self.pb.GEOM_BOX, halfExtents=list(half_extents),
-                                  rgbaColor=list(rgba))
+                                  rgbaColor=list(rgba)) if self.visuals else -1
         body = p.createMultiBody(mass, col, vis, list(position), list(orientation))
         self._dynamics(body, friction)
         return self._register(body, name if register else None)
@@ -277,7 +281,7 @@ class World:
         p = self.p
         col = p.createCollisionShape(self.pb.GEOM_CYLINDER, radius=radius, height=height)
         vis = p.createVisualShape(self.pb.GEOM_CYLINDER, radius=radius, length=height,
-                                  rgbaColor=list(rgba))
+                                  rgbaColor=list(rgba)) if self.visuals else -1
         body = p.createMultiBody(mass, col, vis, list(position), list(orientation))
         self._dynamics(body, friction)
         return self._register(body, name)
@@ -288,8 +292,9 @@ class World:
         """Load a URDF (``position`` is its base link frame; pybullet then reports the CoM);
         ``mass`` (kg) replaces the URDF's base mass."""
         self._record(self.add_urdf, path, position, orientation, scale, friction, name, mass)
+        flags = 0 if self.visuals else self.pb.URDF_IGNORE_VISUAL_SHAPES
         body = self.p.loadURDF(str(path), list(position), list(orientation),
-                               globalScaling=float(scale))
+                               globalScaling=float(scale), flags=flags)
         if mass is not None:
             self.p.changeDynamics(body, -1, mass=float(mass))
         self._dynamics(body, friction)
@@ -306,7 +311,8 @@ class World:
         p, s = self.p, [float(scale)] * 3
         col = p.createCollisionShape(self.pb.GEOM_MESH, fileName=str(path), meshScale=s)
         vis_kw = {} if rgba is None else {"rgbaColor": list(rgba)}
-        vis = p.createVisualShape(self.pb.GEOM_MESH, fileName=str(path), meshScale=s, **vis_kw)
+        vis = p.createVisualShape(self.pb.GEOM_MESH, fileName=str(path), meshScale=s,
+                                  **vis_kw) if self.visuals else -1
         body = p.createMultiBody(mass, col, vis, list(position), list(orientation),
                                  baseInertialFramePosition=[c * scale for c in com])
         self._dynamics(body, friction)

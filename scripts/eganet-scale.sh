@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Issue 22 ("EGA-Net earns its name"): a simulated dataset at Jacquard scale, as resumable
+# background steps of at most ~2 h each on the project's 2-core CPU.  Every step skips what
+# is done (sim generate resumes per scene), so rerunning a step after an interruption — or in
+# a later session — continues where it stopped.  Logs and the per-step JSON summaries go to
+# WORK/logs/.  Run it in the background:
+#
+#   nohup bash scripts/eganet-scale.sh WORK gen-iso-a > WORK/logs/nohup.out 2>&1 &
+#   bash scripts/eganet-scale.sh WORK status          # what is done, per folder
+#
+# Steps (train objects unless named; all kinds: the blobs, boxes, cylinders, every everyday
+# kind and pybullet_data's meshes; domain randomisation; 48 candidates per scene):
+#   gen-iso-a, gen-iso-b       isolated, 3,000 scenes each (seeds 2201, 2211)
+#   gen-nonclutter-a           non-clutter, 4 objects, 1,500 scenes (seed 2202)
+#   gen-clutter-a              clutter, 5 objects, 1,500 scenes (seed 2203)
+#   gen-val                    held-out scenes of train objects for choosing: 300 isolated +
+#                              100 clutter (seeds 2291, 2292; never trained on)
+#   status                     scenes done / labelled images / grasps per folder
+# Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
+# Proportions (by scene): half isolated (Jacquard's and Cornell's look: one object), a
+# quarter each non-clutter and clutter (the RealSense bin frames and the robot cell).
+# Environment: WORKERS (default 2), NICE (default 10: the machine stays usable).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+WORK=$(realpath -m "${1:-runs/scale}"); shift || true
+STEPS=${*:-status}
+WORKERS=${WORKERS:-2}
+NICE=${NICE:-10}
+mkdir -p "$WORK/logs" "$WORK/data"
+gen() {  # folder scenes layout objects seed
+  local out="$WORK/data/$1"
+  echo "$(date -Is) start $1: $2 $3 scenes, $4 objects, seed $5" >> "$WORK/logs/steps.log"
+  nice -n "$NICE" egagrasp sim generate --domain random --kinds all --out "$out" \
+    --scenes "$2" --layout "$3" --objects "$4" --seed "$5" --workers "$WORKERS" \
+    --no-progress --json >> "$WORK/logs/${1//\//-}.jsonl" 2>> "$WORK/logs/${1//\//-}.err"
+  echo "$(date -Is) done $1" >> "$WORK/logs/steps.log"
+}
+for step in $STEPS; do
+  case $step in
+    gen-iso-a) gen train/iso-a 3000 isolated train 2201 ;;
+    gen-iso-b) gen train/iso-b 3000 isolated train 2211 ;;
+    gen-nonclutter-a) gen train/nonclutter-a 1500 nonclutter train 2202 ;;
+    gen-clutter-a) gen train/clutter-a 1500 clutter train 2203 ;;
+    gen-val)
+      gen val/iso 300 isolated train 2291
+      gen val/clutter 100 clutter train 2292
+      ;;
+    status)
+      for d in "$WORK"/data/*/*/; do
+        [ -f "$d/generate.json" ] || continue
+        n=$(find "$d" -name '*_scene.json' | wc -l)
+        l=$(find "$d" -name '*_grasps.txt' | wc -l)
+        echo "$(basename "$(dirname "$d")")/$(basename "$d"): $n scenes, $l labelled images," \
+             "$(du -sh "$d" | cut -f1)"
+      done
+      ;;
+    *) echo "unknown step $step" >&2; exit 2 ;;
+  esac
+done
