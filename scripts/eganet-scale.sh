@@ -15,15 +15,21 @@
 #   gen-clutter-a              clutter, 5 objects, 1,500 scenes (seed 2203)
 #   gen-val                    held-out scenes of train objects for choosing: 300 isolated +
 #                              100 clutter (seeds 2291, 2292; never trained on)
+#   train-NAME [IMAGES]        train configs/scale-NAME.yaml (eganet-s-rgbd, eganet-s-d,
+#                              ggcnn2, grconvnet16) on WORK/data/train, or on a nested subset
+#                              of IMAGES training images (the data-size curve: 741, 2500);
+#                              one thread, resumable per epoch; run folder WORK/runs/NAME[-N]
+#                              e.g.  bash scripts/eganet-scale.sh WORK "train-ggcnn2 741"
 #   status                     scenes done / labelled images / grasps per folder
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
 # Proportions (by scene): half isolated (Jacquard's and Cornell's look: one object), a
 # quarter each non-clutter and clutter (the RealSense bin frames and the robot cell).
 # Environment: WORKERS (default 2), NICE (default 10: the machine stays usable).
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
-STEPS=${*:-status}
+if [ $# -eq 0 ]; then set -- status; fi
+STEPS=("$@")  # one argument a step: "train-ggcnn2 741" is one step
 WORKERS=${WORKERS:-2}
 NICE=${NICE:-10}
 mkdir -p "$WORK/logs" "$WORK/data"
@@ -35,8 +41,27 @@ gen() {  # folder scenes layout objects seed
     --no-progress --json >> "$WORK/logs/${1//\//-}.jsonl" 2>> "$WORK/logs/${1//\//-}.err"
   echo "$(date -Is) done $1" >> "$WORK/logs/steps.log"
 }
-for step in $STEPS; do
+train() {  # config name, [training images]; equal optimiser steps for a subset (EPOCHS)
+  local name=$1 images=${2:-} run="$WORK/runs/$1${2:+-$2}" extra=()
+  if [ -n "$images" ]; then extra=(--set "train_images=$images"); fi
+  if [ -n "${EPOCHS:-}" ]; then extra+=(--epochs "$EPOCHS"); fi
+  mkdir -p "$WORK/runs"
+  if [ -f "$run/results.json" ]; then return 0; fi
+  echo "$(date -Is) start train $name ${images:-all}" >> "$WORK/logs/steps.log"
+  if [ -f "$run/last.pt" ]; then
+    OMP_NUM_THREADS=1 nice -n "$NICE" egagrasp train --resume "$run" --no-progress \
+      >> "$run.log" 2>&1
+  else
+    OMP_NUM_THREADS=1 nice -n "$NICE" egagrasp train --config "configs/scale-$name.yaml" \
+      --root "$WORK/data/train" --out "$run" --workers 1 --no-progress "${extra[@]}" \
+      >> "$run.log" 2>&1
+  fi
+  echo "$(date -Is) done train $name ${images:-all}" >> "$WORK/logs/steps.log"
+}
+for step in "${STEPS[@]}"; do
   case $step in
+    train-*\ *) name=${step%% *}; train "${name#train-}" "${step#* }" ;;
+    train-*) train "${step#train-}" ;;
     gen-iso-a) gen train/iso-a 3000 isolated train 2201 ;;
     gen-iso-b) gen train/iso-b 3000 isolated train 2211 ;;
     gen-nonclutter-a) gen train/nonclutter-a 1500 nonclutter train 2202 ;;

@@ -136,3 +136,27 @@ def test_workers_draw_different_augmentations(tmp_path, write_folder_item):
         torch.utils.data.Subset(ds, [0, 0, 0, 0]), batch_size=1, num_workers=2,
         generator=torch.Generator().manual_seed(0))]
     assert all(torch.equal(a, b) for a, b in zip(xs, again, strict=True))  # reproducible
+
+
+def test_colour_jitter_keeps_grey_grey_and_changes_colour_within_its_bounds():
+    from egagrasp.data.augment import colour_jitter
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    assert colour_jitter(img, rng, 0.0) is img  # strength 0: unchanged
+    out = [colour_jitter(img, np.random.default_rng(k), 1.0) for k in range(20)]
+    assert all(o.shape == img.shape and o.dtype == np.uint8 for o in out)
+    assert len({o.tobytes() for o in out}) == 20  # a different draw per seed
+    # the same seed, the same image
+    assert np.array_equal(colour_jitter(img, np.random.default_rng(3), 1.0), out[3])
+    # a mid-grey image stays (nearly) grey: hue and saturation act on chroma only; the
+    # channel gains (±10 %) and noise (σ ≤ 4) are all that may pull the channels apart
+    grey = np.full((64, 64, 3), 128, np.uint8)
+    for k in range(10):
+        g = colour_jitter(grey, np.random.default_rng(k), 1.0).astype(float)
+        spread = np.abs(g.mean((0, 1)) - g.mean()).max()
+        assert spread <= 0.1 * 1.4 * 1.4 * 128 + 2
+    # brightness: the mean moves by at most the gains' product (×0.6 … ×1.4, ×1.1)
+    m = img.astype(float).mean()
+    for o in out:
+        assert 0.6 * 0.9 * m - 8 <= o.astype(float).mean() <= min(255, 1.4 * 1.4 * 1.1 * m)

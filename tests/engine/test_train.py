@@ -291,3 +291,23 @@ def test_a_run_being_trained_cannot_be_resumed_at_the_same_time(tmp_path):
         train(TrainConfig(out=str(run), root=str(tmp_path / "nowhere")))
     assert "being trained" not in str(exc.value)
 
+
+
+def test_train_images_takes_nested_subsets_and_keeps_validation_and_test():
+    """The data-size curve: 5 ⊂ 12 ⊂ all of the training split, same val/test."""
+    class _Items(list):  # what split_indices reads of a dataset: its length and objects
+        object_ids = [f"obj{i // 2}" for i in range(40)]
+
+    base = dict(split="ow", folds=5, fold=1, val_fraction=0.2)
+    data = _Items(range(40))
+    full = split_indices(TrainConfig(**base), data)
+    small = split_indices(TrainConfig(**base, train_images=5), data)
+    mid = split_indices(TrainConfig(**base, train_images=12), data)
+    assert len(small[0]) == 5 and len(mid[0]) == 12
+    assert set(small[0]) <= set(mid[0]) <= set(full[0])
+    for a, b in ((small, full), (mid, full)):
+        assert np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+    everything = split_indices(TrainConfig(**base, train_images=10_000), data)
+    assert np.array_equal(everything[0], full[0])
+    with pytest.raises(ConfigError, match="train_images"):
+        TrainConfig(train_images=0)

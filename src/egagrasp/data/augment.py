@@ -134,3 +134,34 @@ def worker_rng(seed: int) -> np.random.Generator:
     if info is None:
         return np.random.default_rng(seed)
     return np.random.default_rng([seed, info.id, info.seed % (2**63)])
+
+
+def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, strength: float = 1.0
+                  ) -> np.ndarray:
+    """A photometric change of an H×W×3 uint8 image, for colour that transfers: brightness
+    ×[1 − 0.4s, 1 + 0.4s], contrast about the mean ×[1 − 0.4s, 1 + 0.4s], saturation
+    ×[1 − 0.5s, 1 + 0.5s], a hue turn of up to ±18°·s, a white-balance gain per channel of
+    ±10 %·s, and Gaussian pixel noise of up to 4·s grey levels (``s`` = ``strength``;
+    0 returns the image unchanged).  One draw per image: a camera's own colour cast."""
+    s = float(strength)
+    if s <= 0:
+        return rgb
+    img = rgb.astype(np.float32)
+    grey = img @ np.array([0.299, 0.587, 0.114], np.float32)
+    sat = float(rng.uniform(1 - 0.5 * s, 1 + 0.5 * s))
+    img = grey[..., None] + sat * (img - grey[..., None])
+    hue = float(rng.uniform(-np.pi / 10, np.pi / 10)) * s
+    if hue:  # rotate the chroma about the grey axis (Rodrigues, axis (1,1,1)/√3)
+        k = np.full(3, 1 / np.sqrt(3), np.float32)
+        c, sn = np.cos(hue), np.sin(hue)
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]], np.float32)
+        rot = c * np.eye(3, dtype=np.float32) + sn * kx + (1 - c) * np.outer(k, k)
+        img = img @ rot.T
+    mean = float(img.mean())
+    img = mean + float(rng.uniform(1 - 0.4 * s, 1 + 0.4 * s)) * (img - mean)
+    img = img * float(rng.uniform(1 - 0.4 * s, 1 + 0.4 * s))
+    img = img * rng.uniform(1 - 0.1 * s, 1 + 0.1 * s, 3).astype(np.float32)
+    sigma = float(rng.uniform(0, 4 * s))
+    if sigma > 0:
+        img = img + rng.normal(0, sigma, img.shape).astype(np.float32)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)

@@ -427,6 +427,8 @@ class ImageGraspDataset(GraspDataset):
         label with any rotation, ±15 % scale and a shift of up to a quarter of the crop; with
         ``prep.extra['colour_dropout'] = p`` the colour is replaced by grey with probability
         p (so an RGB-D model also learns to grasp from depth alone); with
+        ``prep.extra['colour_jitter'] = s`` every training crop's colour is changed
+        (:func:`~egagrasp.data.augment.colour_jitter` of strength s); with
         ``prep.extra['crop_anywhere'] = p`` a crop is centred anywhere in the view with
         probability p instead of on a label."""
         from egagrasp.data.augment import view_affine
@@ -458,6 +460,12 @@ class ImageGraspDataset(GraspDataset):
             rng = rng if rng is not None else self._rng()
             if rng.random() < drop:  # colour dropout: a flat grey image (0 after the mean)
                 rgb = np.full_like(rgb, 128)
+        jitter = float(self.prep.extra.get("colour_jitter", 0.0))
+        if rgb is not None and self.augmentation is not None and jitter > 0:
+            from egagrasp.data.augment import colour_jitter
+
+            rng = rng if rng is not None else self._rng()
+            rgb = colour_jitter(rgb, rng, jitter)
         depth = warp(a["depth"], m, s)
         return rgb, depth, geometry.transform(g, m), m
 

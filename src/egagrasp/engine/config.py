@@ -122,6 +122,9 @@ class TrainConfig:
     progress: bool = True
     tensorboard: bool = True
     resume: str | None = None
+    #: train on this many images of the training split only (a seeded, nested subset: the
+    #: data-size curve); None = all
+    train_images: int | None = None
 
     def __post_init__(self) -> None:
         for name, allowed in CHOICES.items():
@@ -134,6 +137,11 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
+        if self.train_images is not None and (
+                isinstance(self.train_images, bool) or not isinstance(self.train_images, int)
+                or self.train_images < 1):
+            raise ConfigError(f"train_images must be an integer >= 1 (or null for all); got "
+                              f"{self.train_images!r}")
         if self.fold >= self.folds:
             raise ConfigError(f"fold must be in 0..{self.folds - 1} (folds={self.folds}); "
                               f"got {self.fold}")

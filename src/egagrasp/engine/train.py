@@ -432,8 +432,13 @@ def split_indices(cfg: TrainConfig, dataset) -> tuple[np.ndarray, np.ndarray, np
     if len(train) == 0:
         raise ConfigError(f"the training split is empty ({n} items, folds={cfg.folds}, "
                           f"val_fraction={cfg.val_fraction})")
-    return (np.asarray(train, dtype=np.int64), np.asarray(val, dtype=np.int64),
-            np.asarray(test, dtype=np.int64))
+    train = np.asarray(train, dtype=np.int64)
+    if cfg.train_images is not None and cfg.train_images < len(train):
+        # a seeded prefix of one permutation: the subsets of a data-size curve are nested
+        # (741 ⊂ 2,500 ⊂ all) and validation and test stay those of the full split
+        order = np.random.default_rng(cfg.split_seed + 7919).permutation(len(train))
+        train = np.sort(train[order[: cfg.train_images]])
+    return (train, np.asarray(val, dtype=np.int64), np.asarray(test, dtype=np.int64))
 
 
 def _check_input_size(model: nn.Module, size: int) -> None:
