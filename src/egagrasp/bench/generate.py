@@ -117,7 +117,8 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
                           ("today (approach pre-check, visual-less restores)", n))),
         "",
         f"Speed ratio today / first: **{ratio:.2f}×** in wall time, **{cpu_ratio:.2f}×** "
-        "in CPU time (the figure that holds while other jobs share the machine). Candidates: {agree['candidates']}; "
+        "in CPU time (the figure that holds while other jobs share the machine). "
+        f"Candidates: {agree['candidates']}; "
         f"same outcome in both runs: {agree['same_outcome']}; refused before any physics or "
         f"collided: {agree['refused_before_physics_or_collided']}, of which the full trial "
         f"did not call a collision: **{agree['refused_but_full_trial_not_a_collision']}**; "
