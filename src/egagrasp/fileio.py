@@ -6,13 +6,14 @@ a bound on how deeply a JSON text may nest (the parser recurses)."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 from egagrasp.errors import DatasetError
 
@@ -56,6 +57,19 @@ def read_text_bounded(path: str | os.PathLike, limit: int = MAX_SIDE_FILE_BYTES,
                       what: str = "file", errors: str = "strict") -> str:
     """:func:`read_bounded` decoded as UTF-8 (``errors`` as :meth:`bytes.decode`)."""
     return read_bounded(path, limit, what).decode("utf-8", errors)
+
+
+def read_json(path: str | os.PathLike, limit: int = MAX_SIDE_FILE_BYTES,
+              what: str = "file") -> Any:
+    """The JSON value of a file read with :func:`read_text_bounded`; ValueError (or
+    :class:`FileTooLargeError`, an OSError as ``open`` raises it) when it cannot be used,
+    including a text that nests deeper than :data:`MAX_JSON_DEPTH` (checked before
+    parsing, so no RecursionError)."""
+    text = read_text_bounded(path, limit, what)
+    why = json_depth_error(text)
+    if why:
+        raise ValueError(why)
+    return json.loads(text)
 
 
 _JSON_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.S)

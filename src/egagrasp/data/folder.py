@@ -144,17 +144,11 @@ MANIFEST_FORMAT = "egagrasp-sim-manifest"
 def read_manifest(path: str | os.PathLike) -> list[Path]:
     """The dataset folders a manifest lists (``egagrasp.sim.shards.write_manifest``),
     resolved against the manifest's folder; each must exist."""
-    import json
-
-    from egagrasp.fileio import json_depth_error, read_text_bounded
+    from egagrasp.fileio import read_json
 
     path = Path(path)
     try:
-        text = read_text_bounded(path, what="dataset manifest")
-        why = json_depth_error(text)
-        if why:
-            raise ValueError(why)
-        doc = json.loads(text)
+        doc = read_json(path, what="dataset manifest")
     except (OSError, ValueError) as exc:
         raise DatasetError(f"cannot read dataset manifest {path}: {exc}") from exc
     if not isinstance(doc, dict) or doc.get("format") != MANIFEST_FORMAT:

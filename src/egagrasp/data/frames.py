@@ -41,6 +41,7 @@ from egagrasp.fileio import (
     FileTooLargeError,
     atomic_write_bytes,
     json_depth_error,
+    read_json,
     read_text_bounded,
 )
 from egagrasp.grasp import geometry
@@ -60,11 +61,7 @@ def read_camera_dict(path: str | os.PathLike) -> dict[str, Any]:
     DatasetError naming the file when it cannot be read or lacks the intrinsics."""
     path = Path(path)
     try:
-        text = read_text_bounded(path, what="camera file")
-        why = json_depth_error(text)
-        if why:
-            raise ValueError(why)
-        data = json.loads(text)
+        data = read_json(path, what="camera file")
     except FileNotFoundError:
         raise DatasetError(f"cannot read camera file {path}: no such file") from None
     except DatasetError:
