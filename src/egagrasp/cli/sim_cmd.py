@@ -39,7 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="comma list drawn per object: opaque,transparent,specular")
     g.add_argument("--kinds", default="urdf,box,cyl",
                    help="comma list of object kinds: urdf,box,cyl (the default), the everyday "
-                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, or 'everyday' / 'all'")
+                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, the thin objects thin, or "
+                        "'everyday' / 'all'")
     g.add_argument("--size", type=int, default=224, help="image side in pixels")
     g.add_argument("--tilt", type=float, default=0.0, help="camera tilt from vertical (deg)")
     g.add_argument("--distance", type=float, default=0.8,
@@ -76,7 +77,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="comma list drawn per object: opaque,transparent,specular")
     b.add_argument("--kinds", default="urdf,box,cyl",
                    help="comma list of object kinds: urdf,box,cyl (the default), the everyday "
-                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, or 'everyday' / 'all'")
+                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, the thin objects thin, or "
+                        "'everyday' / 'all'")
     b.add_argument("--trials", type=int, default=20)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--objects", choices=("train", "test", "all"), default="test")
@@ -100,27 +102,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _materials(text: str) -> tuple[str, ...]:
-    from egagrasp.sim.scenes import MATERIALS
+    from egagrasp.pipeline.factories import parse_materials
 
-    mats = tuple(m.strip() for m in text.split(",") if m.strip())
-    bad = [m for m in mats if m not in MATERIALS]
-    if not mats or bad:
-        raise ValueError(f"--materials must be a comma list of {', '.join(MATERIALS)}; "
-                         f"got {text!r}")
-    return mats
+    return parse_materials(text)
 
 
 def _kinds(text: str) -> tuple[str, ...]:
-    from egagrasp.sim.scenes import ALL_KINDS, EVERYDAY_KINDS
+    from egagrasp.pipeline.factories import parse_kinds
 
-    kinds: list[str] = []
-    for k in (k.strip() for k in text.split(",") if k.strip()):
-        kinds += {"everyday": EVERYDAY_KINDS, "all": ALL_KINDS}.get(k, (k,))
-    bad = [k for k in kinds if k not in ALL_KINDS]
-    if not kinds or bad:
-        raise ValueError(f"--kinds must be a comma list of {', '.join(ALL_KINDS)} (or "
-                         f"'everyday', 'all'); got {text!r}")
-    return tuple(dict.fromkeys(kinds))
+    return parse_kinds(text)
 
 
 def _generate(args) -> int:

@@ -253,12 +253,14 @@ def _randomised_frame(world, scene, plan, renderer: str):
 
     from . import materials as mat
     from .camera import SimCamera
-    from .domain import draw_domain, sensor_artefacts, texture
+    from .domain import draw_domain, object_footprints, sensor_artefacts, texture
 
     rng = plan.rng("domain")
     centre = (np.mean([world.position(b) for b in scene.bodies], axis=0) if scene.bodies
               else np.zeros(3))
-    dom = draw_domain(rng, (float(centre[0]), float(centre[1]), 0.0), len(scene.bodies))
+    # the scenery (boards, tray rims, mats) keeps clear of the objects' footprints
+    dom = draw_domain(rng, (float(centre[0]), float(centre[1]), 0.0), len(scene.bodies),
+                      footprints=object_footprints(world, scene.bodies))
     for half, pos, rgba in dom.scenery:  # static; recorded, so restored states keep them
         world.add_box(tuple(half), tuple(pos), mass=0.0, rgba=tuple(rgba), register=False)
     p = world.p

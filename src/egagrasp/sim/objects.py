@@ -10,7 +10,10 @@ Procedural kinds (``bottle_000`` … ``flat_199``; 200 names each):
 * ``fruit``: banana, cucumber and chili (capsule chains along an arc), apple/orange, pear;
 * ``tool``: hammer, screwdriver, spatula (a handle cylinder and a head);
 * ``toy``: L and T blocks, a duck (ellipsoid blobs), a car (box body, wheel cylinders);
-* ``flat``: book, phone/remote, coaster (1–2.5 cm thick plates).
+* ``flat``: book, phone/remote, coaster (1–2.5 cm thick plates);
+* ``thin`` (:data:`THIN_KINDS`, not part of :data:`EVERYDAY_KINDS`): objects 4–15 mm high
+  lying flat, on which a depth camera sees almost nothing — pen/marker, key, fork/spoon/knife,
+  cable (coil or segment), wallet/card case, folded sunglasses.
 
 How they are built: every object is a list of *convex parts* (point sets; each one's convex
 hull is a part).  pybullet gives a dynamic body one convex hull per collision shape, and a
@@ -45,6 +48,20 @@ PROCEDURAL_KINDS = ("bottle", "can", "mug", "bowl", "fruit", "tool", "toy", "fla
 #: pybullet_data's meshes
 MESH_KIND = "mesh"
 EVERYDAY_KINDS = (*PROCEDURAL_KINDS, MESH_KIND)
+#: thin and flat objects (4–15 mm high); not in ``everyday``, so folders generated with
+#: ``--kinds everyday`` before they existed still resume
+THIN_KINDS = ("thin",)
+#: every kind built from convex parts by :func:`build_shape` (one OBJ per object)
+BUILT_KINDS = (*PROCEDURAL_KINDS, *THIN_KINDS)
+#: overall height (m) of a ``thin`` object lying in its own frame, all variants; below the
+#: gripper's fingertip clearance above the table (3 mm) a grasp can never be verified, so
+#: every variant has a part at least 4 mm high
+THIN_HEIGHT = (0.004, 0.0155)
+#: the least mass (kg) a ``thin`` object is simulated with: squeezed by the gripper's 40 N
+#: fingers (50 g each), lighter bodies tunnel through them in Bullet — measured on a pen,
+#: 4 grasps each: 0/4 at 10 g, 3/4 at 20 g, 4/4 from 30 g; a key's head 1/3 at 30 g, 3/3
+#: at 45 g — so the plausible mass (:attr:`Shape.nominal_mass`, 6–80 g) is raised to this
+THIN_SIM_MIN_MASS = 0.045
 #: names per procedural kind
 PROCEDURAL_COUNT = 200
 #: overall size (largest AABB side, m) every everyday object keeps, and the most its
@@ -216,6 +233,9 @@ class Shape:
     parts: tuple[np.ndarray, ...]
     mass: float
     rgba: tuple[float, float, float, float]
+    #: the plausible real mass (kg) where the simulated ``mass`` differs from it
+    #: (:data:`THIN_SIM_MIN_MASS`), else the same
+    nominal_mass: float = 0.0
 
     @property
     def extents(self) -> np.ndarray:
@@ -431,23 +451,247 @@ def _flat(rng):
     return "coaster", parts, [700.0] * len(parts), (0.02, 0.15), _colour(rng, _BRIGHT)
 
 
+# --------------------------------------------------------------------------- thin objects
+#
+# Built lying in their natural resting pose: z up, the lowest point at z = 0, the long side
+# along x.  Height (z extent) 4–15 mm: a depth camera at 0.5–1 m barely separates them from
+# the table (its noise is 1–5 mm), so colour is the cue.
+
+
+def _disc(cx: float, cy: float, a: float, b: float, z0: float, z1: float, n: int = _SEG
+          ) -> np.ndarray:
+    """An elliptic plate (half axes ``a`` along x, ``b`` along y) from z0 to z1."""
+    t = np.arange(n) * 2 * np.pi / n
+    ring = np.stack([cx + a * np.cos(t), cy + b * np.sin(t)], 1)
+    return np.vstack([np.c_[ring, np.full(n, z0)], np.c_[ring, np.full(n, z1)]])
+
+
+def _slab(x0: float, x1: float, w0: float, w1: float, z0: float, z1: float,
+          round_end: bool = False) -> np.ndarray:
+    """A plate along x from x0 (width w0) to x1 (width w1), z0–z1; ``round_end``: a
+    disc of diameter w1 rounds the x1 end."""
+    pts = [np.array([[x, sy * w / 2, z] for x, w in ((x0, w0), (x1, w1))
+                     for sy in (-1, 1) for z in (z0, z1)])]
+    if round_end:
+        pts.append(_disc(x1, 0.0, w1 / 2, w1 / 2, z0, z1, 12))
+    return np.vstack(pts)
+
+
+def _along_x(parts: list[np.ndarray]) -> list[np.ndarray]:
+    """Lathe parts (axis z) turned to lie along x."""
+    return [p[:, [2, 1, 0]] for p in parts]
+
+
+def _chain(points: np.ndarray, r: float) -> list[np.ndarray]:
+    """Capsules of radius ``r`` between consecutive points (a bendy tube: a cable)."""
+    return [_capsule(a, r, b, r) for a, b in zip(points[:-1], points[1:], strict=True)]
+
+
+def _pen(rng, marker: bool):
+    if marker:
+        r, L = rng.uniform(0.0055, 0.0068), rng.uniform(0.12, 0.15)
+    else:
+        r, L = rng.uniform(0.004, 0.0055), rng.uniform(0.12, 0.16)
+    tip = rng.uniform(0.012, 0.02) if not marker else rng.uniform(0.008, 0.012)
+    # lathe along z, then turned: the body, the cone of the tip, a cap on the other end
+    prof = [(0.8 * r, 0.0), (r, 0.002), (r, L - tip), (0.25 * r if not marker else 0.5 * r, L)]
+    parts = _along_x([_frustum(r0, z0, r1, z1, 12) for (r0, z0), (r1, z1)
+                      in zip(prof[:-1], prof[1:], strict=True)])
+    cap = rng.uniform(0.035, 0.05)
+    if marker:  # the cap: a slightly larger tube over the tip end
+        parts.append(_tube((L - cap, 0, 0), (L - 0.002, 0, 0), r + 0.0005, 12))
+    elif rng.uniform() < 0.6:  # a pocket clip on top, near the back
+        parts.append(_box((0.004 + cap / 2, 0, r + 0.0004), (cap, 0.003, 0.0016)))
+    for p in parts:
+        p[:, 2] += r + 0.0005 if marker else r
+    rgba = _colour(rng, _BRIGHT + [[0.1, 0.1, 0.12], [0.15, 0.25, 0.7], [0.9, 0.9, 0.92]])
+    return ("marker" if marker else "pen"), parts, [1000.0] * len(parts), \
+        ((0.01, 0.03) if marker else (0.006, 0.025)), rgba
+
+
+def _key(rng, ring: bool):
+    tb = rng.uniform(0.0025, 0.0035)  # the metal blade: below the fingertips' 3 mm clearance
+    th = rng.uniform(0.005, 0.008)  # the plastic-capped head (bow): what a gripper can hold
+    Lb, wb = rng.uniform(0.028, 0.042), rng.uniform(0.007, 0.010)
+    a, b = rng.uniform(0.011, 0.015), rng.uniform(0.010, 0.014)
+    parts = [_disc(0.0, 0.0, a, b, 0.0, th),
+             _slab(a - 0.003, a + Lb, wb, 0.7 * wb, 0.0, tb, round_end=True)]
+    dens = [1300.0, 8500.0]
+    variant = "key"
+    if ring:  # a key ring lying flat beside the head
+        variant = "key on a ring"
+        rw, R = rng.uniform(0.0012, 0.0016), rng.uniform(0.010, 0.014)
+        t = np.linspace(0, 2 * np.pi, 11)
+        ring = np.stack([-a - R + 0.002 + R * np.cos(t), R * np.sin(t), np.full(11, rw)], 1)
+        parts += _chain(ring, rw)
+        dens += [7800.0] * 10
+    colour = _colour(rng, [[0.1, 0.1, 0.1], [0.7, 0.1, 0.1], [0.1, 0.3, 0.7],
+                           [0.85, 0.75, 0.3]])
+    return variant, parts, dens, (0.005, 0.03), colour
+
+
+def _cutlery(rng, variant: str):
+    Lt = rng.uniform(0.15, 0.20)
+    Lh = rng.uniform(0.55, 0.65) * Lt
+    steel = rng.uniform() < 0.5
+    th = rng.uniform(0.004, 0.006) if steel else rng.uniform(0.007, 0.010)
+    wh = rng.uniform(0.012, 0.020)
+    # the handle from x = 0 (its rounded end) to x = Lh, then the head to Lt
+    parts = [_slab(Lh, wh / 2, 0.6 * wh, wh, 0.0, th, round_end=True)]
+    dens = [3500.0 if steel else 1100.0]
+    tm = rng.uniform(0.002, 0.003)  # the metal of the head
+    if variant == "knife":
+        wb = rng.uniform(0.015, 0.022)
+        parts.append(_slab(Lh - 0.004, Lt - wb / 2, 0.7 * wb, wb, 0.0, tm, round_end=True))
+    else:
+        neck = rng.uniform(0.025, 0.035)
+        parts.append(_slab(Lh - 0.004, Lh + neck, 0.6 * wh, 0.45 * wh, 0.0, tm))
+        if variant == "spoon":
+            a = (Lt - Lh - neck) / 2
+            b, c = rng.uniform(0.6, 0.75) * a, rng.uniform(0.006, 0.009)
+            bowl = _ellipsoid((Lh + neck + a - 0.002, 0, c), (a, b, c))
+            bowl[:, 2] = np.minimum(bowl[:, 2], c)  # the solid underside of the bowl
+            parts.append(bowl)
+        else:
+            wf = rng.uniform(0.022, 0.026)
+            root = rng.uniform(0.012, 0.016)
+            x0 = Lh + neck - 0.002
+            parts.append(_slab(x0, x0 + root, 0.5 * wf, wf, 0.0, tm))
+            tine = Lt - x0 - root
+            for k in range(4):
+                y = (k - 1.5) * wf / 4
+                parts.append(_box((x0 + root + tine / 2 - 0.001, y, tm / 2),
+                                  (tine, 0.0025, tm)))
+    dens += [7800.0] * (len(parts) - 1)
+    rgba = _colour(rng, [[0.75, 0.75, 0.78]] if steel else
+                   [[0.1, 0.1, 0.1], [0.55, 0.38, 0.22], [0.9, 0.9, 0.88], [0.2, 0.4, 0.7]])
+    return variant, parts, dens, (0.012, 0.09), rgba
+
+
+def _cable(rng, coil: bool):
+    r = rng.uniform(0.0025, 0.004)  # Ø 5–8 mm
+    if coil:  # a flat spiral of 1.3–2 turns
+        variant = "cable coil"
+        R, turns = rng.uniform(0.03, 0.055), rng.uniform(1.3, 2.0)
+        th = np.linspace(0, 2 * np.pi * turns, int(14 * turns) + 1)
+        rad = R - 2.2 * r * th / (2 * np.pi)
+        pts = np.stack([rad * np.cos(th), rad * np.sin(th), np.full(len(th), r)], 1)
+        tangent = np.array([0.0, -1.0, 0.0])  # away from the spiral at θ = 0
+    else:  # a segment along a wave
+        variant = "cable"
+        L = rng.uniform(0.15, 0.22)
+        amp, lam = rng.uniform(0.01, 0.035), rng.uniform(0.12, 0.25)
+        x = np.linspace(0, L, 13)
+        pts = np.stack([x, amp * np.sin(2 * np.pi * x / lam), np.full(13, r)], 1)
+        tangent = pts[0] - pts[1]
+        tangent /= np.linalg.norm(tangent)
+    parts = _chain(pts, r)
+    dens = [1800.0] * len(parts)
+    if rng.uniform() < 0.7:  # a plug at the outer end (USB, barrel, charger)
+        pl, pw = rng.uniform(0.015, 0.025), rng.uniform(0.009, 0.015)
+        ph = rng.uniform(max(2 * r, 0.006), 0.011)
+        c = pts[0] + tangent * (pl / 2 - 0.002)
+        plug = _box((0, 0, 0), (pl, pw, ph))
+        ang = np.arctan2(tangent[1], tangent[0])
+        rot = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+        parts.append(plug @ rot.T + np.array([c[0], c[1], ph / 2]))
+        dens.append(1300.0)
+    rgba = _colour(rng, [[0.08, 0.08, 0.08], [0.92, 0.92, 0.9], [0.3, 0.3, 0.32],
+                         [0.15, 0.3, 0.75], [0.8, 0.2, 0.15]])
+    return variant, parts, dens, (0.01, 0.08), rgba
+
+
+def _wallet(rng, case: bool):
+    if not case:
+        variant, t = "wallet", rng.uniform(0.008, 0.015)
+        L, W, dens, mass = rng.uniform(0.09, 0.12), rng.uniform(0.07, 0.10), 600.0, (0.03, 0.15)
+    else:  # a card case: ≥ 4 mm (a bare card, < 1 mm, could never be picked from the table)
+        variant, t = "card case", rng.uniform(0.004, 0.006)
+        L, W, dens, mass = rng.uniform(0.09, 0.10), rng.uniform(0.055, 0.065), 900.0, \
+            (0.015, 0.06)
+    e = min(0.003, t / 3)  # rounded (bevelled) edges: the hull of two boxes
+    part = np.vstack([_box((0, 0, t / 2), (L, W, t - 2 * e)),
+                      _box((0, 0, t / 2), (L - 2 * e, W - 2 * e, t))])
+    rgba = _colour(rng, [[0.35, 0.2, 0.1], [0.08, 0.08, 0.08], [0.6, 0.1, 0.12],
+                         [0.2, 0.25, 0.45], [0.8, 0.65, 0.45]])
+    return variant, [part], [dens], mass, rgba
+
+
+def _sunglasses(rng):
+    """Folded, lying on the front: two lens plates + bridge, hinge blocks at the outer
+    ends, the two temples folded over the lenses (one ramps over the other's hinge)."""
+    a, b = rng.uniform(0.024, 0.029), rng.uniform(0.018, 0.023)
+    tf = rng.uniform(0.004, 0.006)  # the frame front (rims and lenses)
+    br = rng.uniform(0.014, 0.02)
+    rt = rng.uniform(0.0015, 0.002)  # temple radius
+    hh = rng.uniform(0.010, 0.014)  # hinge blocks: the highest points
+    xl = br / 2 + a
+    parts = [_disc(-xl, 0, a, b, 0, tf), _disc(xl, 0, a, b, 0, tf),
+             _box((0, 0.55 * b, tf / 2), (br + 0.006, 0.005, tf))]
+    xh = xl + a + 0.002
+    parts += [_box((-xh, 0.45 * b, hh / 2), (0.007, 0.009, hh)),
+              _box((xh, 0.45 * b, hh / 2), (0.007, 0.009, hh))]
+    span = 2 * xh - 0.008
+    y1, y2 = rng.uniform(0.1, 0.25) * b, -rng.uniform(0.1, 0.3) * b
+    # temple 1 from the left hinge along the front, lying on the lenses
+    parts.append(_tube((-xh + 0.003, y1, tf + rt), (-xh + 0.003 + span, y1, tf + rt), rt, 10))
+    # temple 2 from the right hinge, starting higher (over temple 1's hinge end) and coming
+    # down on the lenses
+    parts.append(_tube((xh - 0.003, y2, hh - rt), (xh - 0.03, y2, tf + rt), rt, 10))
+    parts.append(_tube((xh - 0.03, y2, tf + rt), (xh - 0.003 - span, y2, tf + rt), rt, 10))
+    dens = [1300.0] * len(parts)
+    rgba = _colour(rng, [[0.05, 0.05, 0.06], [0.3, 0.18, 0.1], [0.12, 0.15, 0.3],
+                         [0.6, 0.1, 0.15], [0.85, 0.85, 0.85]])
+    return "sunglasses", parts, dens, (0.02, 0.05), rgba
+
+
+#: the variant of ``thin_NNN`` is ``THIN_SLOTS[(11·(NNN // 10) + NNN % 10) % 20]``: the 20
+#: test objects (NNN ends in 0) take every slot once, each slot has 9 train objects
+THIN_SLOTS = ("sunglasses", "pen", "fork", "key", "cable coil", "wallet", "spoon",
+              "sunglasses", "marker", "knife", "key on a ring", "cable", "card case", "fork",
+              "sunglasses", "pen", "spoon", "knife", "cable coil", "wallet")
+
+
+def thin_variant(number: int) -> str:
+    """What ``thin_<number>`` is (:data:`THIN_SLOTS`)."""
+    return THIN_SLOTS[(11 * (number // 10) + number % 10) % len(THIN_SLOTS)]
+
+
+def _thin(rng, number: int):
+    v = thin_variant(number)
+    if v in ("pen", "marker"):
+        return _pen(rng, v == "marker")
+    if v.startswith("key"):
+        return _key(rng, v != "key")
+    if v in ("fork", "spoon", "knife"):
+        return _cutlery(rng, v)
+    if v.startswith("cable"):
+        return _cable(rng, v == "cable coil")
+    if v in ("wallet", "card case"):
+        return _wallet(rng, v == "card case")
+    return _sunglasses(rng)
+
 _BUILDERS = {"bottle": _bottle, "can": _can, "mug": _mug, "bowl": _bowl, "fruit": _fruit,
-             "tool": _tool, "toy": _toy, "flat": _flat}
+             "tool": _tool, "toy": _toy, "flat": _flat, "thin": _thin}
 
 
 @functools.lru_cache(maxsize=4096)
 def build_shape(name: str, seed: int) -> Shape:
     """The procedural object ``name`` (kind = the part before ``_``), its sizes drawn from a
     generator seeded by ``seed`` (the catalogue seeds it from the name)."""
-    kind = name.rsplit("_", 1)[0]
+    kind, number = name.rsplit("_", 1)
     rng = np.random.default_rng(seed)
-    variant, parts, dens, (lo, hi), rgba = _BUILDERS[kind](rng)
+    if kind in THIN_KINDS:  # the variant follows from the number (a balanced split)
+        variant, parts, dens, (lo, hi), rgba = _BUILDERS[kind](rng, int(number))
+    else:
+        variant, parts, dens, (lo, hi), rgba = _BUILDERS[kind](rng)
     vc = [_volume_centroid(p) for p in parts]
     m = np.array([d * v for d, (v, _) in zip(dens, vc, strict=True)])
     com = (m[:, None] * np.array([c for _, c in vc])).sum(0) / m.sum()
-    mass = float(np.clip(m.sum(), lo, hi))
+    nominal = float(np.clip(m.sum(), lo, hi))
+    mass = max(nominal, THIN_SIM_MIN_MASS) if kind in THIN_KINDS else nominal
     parts = tuple(np.round(p - com, 6) for p in parts)
-    return Shape(name, kind, variant, parts, mass, rgba)
+    return Shape(name, kind, variant, parts, mass, rgba, nominal_mass=nominal)
 
 
 def cache_dir() -> Path:

@@ -12,9 +12,13 @@ Objects (names are the object ids used for object-wise splits):
   ``bowl``, ``fruit``, ``tool``, ``toy``, ``flat`` (``_000`` … ``_199`` each, procedural from
   the name) and ``mesh_000`` … ``mesh_011`` (pybullet_data's household-like models).  Not in
   the default :data:`KINDS`; ask for them with ``kinds=``.
+* thin and flat objects (:data:`THIN_KINDS`, :mod:`.objects`): ``thin_000`` … ``thin_199``
+  (pens, keys, cutlery, cables, wallets, folded sunglasses; 4–15 mm high).  Not in ``KINDS``
+  nor in ``EVERYDAY_KINDS``; ask for them with ``kinds=("thin",)``.
 
 Split: an object is a *test* object when its number ends in 0 (100 random_urdfs + 20 boxes + 20
-cylinders; 20 of each procedural everyday kind; 2 meshes), a *train* object otherwise.
+cylinders; 20 of each procedural everyday kind and of ``thin``; 2 meshes), a *train* object
+otherwise.
 
 Layouts (``plan_scene`` → ``build_scene``):
 
@@ -36,21 +40,22 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from . import objects as everyday
-from .objects import EVERYDAY_KINDS, PROCEDURAL_KINDS
+from .objects import BUILT_KINDS, EVERYDAY_KINDS, PROCEDURAL_KINDS, THIN_KINDS  # noqa: F401
 from .world import TABLE_Z, World, random_quaternion
 
 LAYOUTS = ("isolated", "nonclutter", "clutter")
 SPLITS = ("train", "test", "all")
 #: the default kinds (blobs, boxes, cylinders)
 KINDS = ("urdf", "box", "cyl")
-#: every kind :func:`object_names` knows (the default ones and :data:`EVERYDAY_KINDS`)
-ALL_KINDS = (*KINDS, *EVERYDAY_KINDS)
+#: every kind :func:`object_names` knows (the default ones, :data:`EVERYDAY_KINDS` and
+#: :data:`THIN_KINDS`)
+ALL_KINDS = (*KINDS, *EVERYDAY_KINDS, *THIN_KINDS)
 MATERIALS = ("opaque", "transparent", "specular")
 
 #: random_urdfs whose meshes fail to load (pybullet substitutes a 6 mm box)
 BROKEN_URDFS = frozenset({168, 824})
 _COUNT = {"urdf": 1000, "box": 200, "cyl": 200,
-          **{k: everyday.PROCEDURAL_COUNT for k in PROCEDURAL_KINDS},
+          **{k: everyday.PROCEDURAL_COUNT for k in BUILT_KINDS},
           everyday.MESH_KIND: len(everyday.PYBULLET_MESHES)}
 #: half side of the square the camera sees well (m); objects outside it are removed
 WORKSPACE = 0.16
@@ -102,7 +107,7 @@ class ObjectSpec:
     def path(self) -> str:
         """The file it is loaded from (a procedural mesh is written to the cache first)."""
         n = self.number
-        if self.kind in PROCEDURAL_KINDS:
+        if self.kind in BUILT_KINDS:
             return everyday.mesh_file(self.name, _name_seed(self.name))
         if self.kind == everyday.MESH_KIND:
             return everyday.pybullet_data_path(everyday.PYBULLET_MESHES[n].file)
@@ -143,9 +148,9 @@ def object_spec(name: str) -> ObjectSpec:
                          f"{ALL_KINDS}") from None
     if kind not in ALL_KINDS or not 0 <= n < _COUNT[kind]:
         raise ValueError(f"unknown object {name!r}: expected urdf_000..999, box_000..199, "
-                         f"cyl_000..199, {', '.join(f'{k}_000..199' for k in PROCEDURAL_KINDS)}"
+                         f"cyl_000..199, {', '.join(f'{k}_000..199' for k in BUILT_KINDS)}"
                          f" or mesh_000..{_COUNT['mesh'] - 1:03d}")
-    if kind in PROCEDURAL_KINDS:
+    if kind in BUILT_KINDS:
         shape = everyday.build_shape(name, _name_seed(name))
         return ObjectSpec(name, kind, size=tuple(float(s) for s in shape.extents),
                           mass=shape.mass, rgba=shape.rgba, variant=shape.variant)
@@ -173,12 +178,29 @@ def object_spec(name: str) -> ObjectSpec:
     return ObjectSpec(name, kind, size=(float(radius), float(height)), mass=mass, rgba=rgba)
 
 
+def drop_orientation(spec: ObjectSpec, rng: np.random.Generator
+                     ) -> tuple[float, float, float, float]:
+    """The orientation an object is dropped with: uniformly random, except for thin objects,
+    which are laid down in their resting pose (any yaw, upside down in 30 %, tilted σ 2°)
+    — dropped at random a wallet can land and stay on its edge, which is not what a thin
+    object on a table looks like."""
+    if spec.kind not in THIN_KINDS:
+        return random_quaternion(rng)
+    yaw = rng.uniform(0, 2 * np.pi)
+    roll = np.pi if rng.random() < 0.3 else 0.0
+    tilt = rng.normal(0.0, np.deg2rad(2.0), 2)
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_euler("ZXY", [yaw, roll + tilt[0], tilt[1]]).as_quat()
+    return tuple(float(c) for c in q)
+
+
 def add_object(world: World, spec: ObjectSpec, position, orientation=(0, 0, 0, 1)) -> int:
     """Add a catalogue object (its centre at ``position``)."""
     if spec.kind == "urdf":
         return world.add_urdf(spec.path, position, orientation, scale=spec.scale,
                               name=spec.name)
-    if spec.kind in PROCEDURAL_KINDS:  # centred on its CoM
+    if spec.kind in BUILT_KINDS:  # centred on its CoM
         return world.add_mesh(spec.path, position, orientation, mass=spec.mass,
                               rgba=spec.rgba, name=spec.name)
     if spec.kind == everyday.MESH_KIND:
@@ -285,7 +307,7 @@ def build_scene(world: World, plan: ScenePlan, settle_time: float = 1.0) -> Scen
     if plan.layout in ("isolated", "nonclutter"):
         placed: list[tuple[float, float, float, float]] = []  # x, y, half sizes of the AABB
         for spec, mat in zip(specs, plan.materials, strict=True):
-            b = add_object(world, spec, park, random_quaternion(rng))
+            b = add_object(world, spec, park, drop_orientation(spec, rng))
             lo, hi = world.aabb(b)
             hx, hy = (hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2
             for _ in range(200):
@@ -306,7 +328,7 @@ def build_scene(world: World, plan: ScenePlan, settle_time: float = 1.0) -> Scen
             mats[b] = mat
     else:  # clutter: drop one after another into a small disc
         for spec, mat in zip(specs, plan.materials, strict=True):
-            b = add_object(world, spec, park, random_quaternion(rng))
+            b = add_object(world, spec, park, drop_orientation(spec, rng))
             top = max([world.aabb(o)[1][2] for o in bodies] + [TABLE_Z])
             rad, ang = 0.04 * np.sqrt(rng.uniform()), rng.uniform(0, 2 * np.pi)
             world.move_to_rest_on(b, rad * np.cos(ang), rad * np.sin(ang), top + 0.01)
