@@ -9,8 +9,13 @@
 #   bash scripts/eganet-scale.sh WORK status          # what is done, per folder
 #
 # Steps (train objects unless named; all kinds: the blobs, boxes, cylinders, every everyday
-# kind and pybullet_data's meshes; domain randomisation; 48 candidates per scene):
-#   gen-iso-a, gen-iso-b       isolated, 3,000 scenes each (seeds 2201, 2211)
+# kind, the thin objects and pybullet_data's meshes; domain randomisation, version 2 unless
+# named; 48 candidates per scene):
+#   gen-iso-a                  isolated, seed 2201: session 9 made 1,075 scenes of it with
+#                              domain version 1 (before thin objects and raised edges) and
+#                              stopped it there; today's code refuses to resume it (a v1
+#                              folder) and it stays in the set as it is
+#   gen-iso-b, gen-iso-c       isolated, 3,000 scenes each (seeds 2211, 2221)
 #   gen-nonclutter-a           non-clutter, 4 objects, 1,500 scenes (seed 2202)
 #   gen-clutter-a              clutter, 5 objects, 1,500 scenes (seed 2203)
 #   gen-val                    held-out scenes of train objects for choosing: 300 isolated +
@@ -24,7 +29,11 @@
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
 # Proportions (by scene): half isolated (Jacquard's and Cornell's look: one object), a
 # quarter each non-clutter and clutter (the RealSense bin frames and the robot cell).
-# Environment: WORKERS (default 2), NICE (default 10: the machine stays usable).
+# Materials (v2 steps): per object half opaque, a quarter glass, a quarter metal
+# (MATERIALS=opaque,opaque,transparent,specular: the list is drawn from uniformly) — the
+# paper's transparent and specular objects, as the glass/metal camera model renders them;
+# gen-iso-a (v1) is opaque only.
+# Environment: WORKERS (default 2), NICE (default 10: the machine stays usable), MATERIALS.
 set -euo pipefail
 cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
@@ -37,6 +46,7 @@ gen() {  # folder scenes layout objects seed
   local out="$WORK/data/$1"
   echo "$(date -Is) start $1: $2 $3 scenes, $4 objects, seed $5" >> "$WORK/logs/steps.log"
   nice -n "$NICE" egagrasp sim generate --domain random --kinds all --out "$out" \
+    --materials "${MATERIALS:-opaque,opaque,transparent,specular}" \
     --scenes "$2" --layout "$3" --objects "$4" --seed "$5" --workers "$WORKERS" \
     --no-progress --json >> "$WORK/logs/${1//\//-}.jsonl" 2>> "$WORK/logs/${1//\//-}.err"
   echo "$(date -Is) done $1" >> "$WORK/logs/steps.log"
@@ -64,6 +74,7 @@ for step in "${STEPS[@]}"; do
     train-*) train "${step#train-}" ;;
     gen-iso-a) gen train/iso-a 3000 isolated train 2201 ;;
     gen-iso-b) gen train/iso-b 3000 isolated train 2211 ;;
+    gen-iso-c) gen train/iso-c 3000 isolated train 2221 ;;
     gen-nonclutter-a) gen train/nonclutter-a 1500 nonclutter train 2202 ;;
     gen-clutter-a) gen train/clutter-a 1500 clutter train 2203 ;;
     gen-val)
