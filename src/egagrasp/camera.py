@@ -21,6 +21,7 @@ Frames and conventions
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,8 @@ from typing import Literal
 
 import numpy as np
 
-from egagrasp.errors import EgaGraspError
+from egagrasp.errors import DatasetError, EgaGraspError
+from egagrasp.fileio import FileTooLargeError, json_depth_error, read_text_bounded
 from egagrasp.grasp import geometry
 
 Approach = Literal["camera", "vertical"]
@@ -45,6 +47,22 @@ class NoDepthError(EgaGraspError, ValueError):
 
 
 # ------------------------------------------------------------------------------ intrinsics
+
+
+def _json_kind(value: object) -> str:
+    """The JSON name of a parsed value's type (list → array)."""
+    return {list: "array", str: "string", bool: "boolean", type(None): "null"}.get(
+        type(value), "number")
+
+
+def _finite_number(value: object) -> bool:
+    """A JSON number (not a boolean) that is finite as a float."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond the float range
+        return False
 
 
 @dataclass(frozen=True)
@@ -102,16 +120,55 @@ class CameraIntrinsics:
     @classmethod
     def from_json(cls, path: str | os.PathLike) -> CameraIntrinsics:
         """Read a camera JSON (``width, height, fx, fy, cx, cy``; other keys such as
-        ``depth_scale`` are ignored), the format of ``scenes/tabletop_rgbd/camera.json``."""
+        ``depth_scale`` are ignored), the format of ``scenes/tabletop_rgbd/camera.json``.
+
+        The file is read with the bound of every sidecar reader
+        (:data:`egagrasp.fileio.MAX_SIDE_FILE_BYTES`, nesting at most
+        :data:`egagrasp.fileio.MAX_JSON_DEPTH` levels); it must hold one JSON object whose
+        six values are finite numbers (``width``/``height`` positive integers).  Whether
+        the values are plausible for the image is :func:`egagrasp.data.checks.
+        check_intrinsics`'s to say (this low module knows no image).
+
+        Raises:
+            DatasetError: (a ValueError) naming the file and, where one is at fault, the
+                key; :class:`~egagrasp.fileio.FileTooLargeError` for a file over the bound.
+        """
         path = Path(path)
         try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"cannot read camera file {path}: {exc}") from exc
+            text = read_text_bounded(path, what="camera file")
+        except FileTooLargeError:
+            raise
+        except FileNotFoundError:
+            raise DatasetError(f"cannot read camera file {path}: no such file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise DatasetError(f"cannot read camera file {path}: {exc}") from None
+        why = json_depth_error(text)
+        if why:
+            raise DatasetError(f"cannot read camera file {path}: {why}")
+        try:
+            data = json.loads(text)
+        except (ValueError, RecursionError) as exc:
+            raise DatasetError(f"cannot read camera file {path}: not JSON ({exc})") from None
+        if not isinstance(data, dict):
+            raise DatasetError(f"camera file {path} must hold a JSON object {{width, height, "
+                               f"fx, fy, cx, cy}} (pixels), got a JSON {_json_kind(data)}: it "
+                               "lacks the intrinsics")
+        missing = [k for k in ("width", "height", "fx", "fy", "cx", "cy") if k not in data]
+        if missing:
+            raise DatasetError(f"camera file {path} lacks intrinsics {missing} (needs width, "
+                               "height, fx, fy, cx, cy in pixels)")
+        for k in ("width", "height", "fx", "fy", "cx", "cy"):
+            v = data[k]
+            if not _finite_number(v):
+                raise DatasetError(f"camera file {path}: {k} must be a finite number "
+                                   f"(pixels), got {v!r}")
+            if k in ("width", "height") and not (v > 0 and float(v).is_integer()):
+                raise DatasetError(f"camera file {path}: {k} must be a positive whole number "
+                                   f"of pixels, got {v!r}")
         try:
             return cls.from_dict(data)
-        except ValueError as exc:
-            raise ValueError(f"{path}: {exc}") from exc
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise DatasetError(f"camera file {path}: {exc}") from None
 
     def to_json(self, path: str | os.PathLike, **extra) -> Path:
         """Write the intrinsics (plus ``extra`` keys, e.g. ``depth_scale=0.001``) as JSON."""

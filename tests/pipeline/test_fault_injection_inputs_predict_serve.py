@@ -11,9 +11,6 @@ from __future__ import annotations
 import base64
 import json
 import shutil
-import socket
-import threading
-import time
 import urllib.error
 import urllib.request
 from pathlib import Path
@@ -22,6 +19,7 @@ import cv2
 import numpy as np
 import pytest
 import tifffile
+from server_helpers import start_server
 
 from egagrasp.camera import CameraIntrinsics
 from egagrasp.cli.main import main
@@ -118,23 +116,6 @@ def _predict(d: Path, capsys, *extra: str) -> tuple[int, str, str]:
 # ------------------------------------------------------------------------------- serve
 
 
-def _start(app):
-    import uvicorn
-
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
-    srv = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=srv.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    t_end = time.monotonic() + 20
-    while not srv.started:
-        if time.monotonic() > t_end or not thread.is_alive():
-            raise RuntimeError("the uvicorn server did not start")
-        time.sleep(0.05)
-    return srv, thread, sock
-
-
 @pytest.fixture(scope="module")
 def serve(height_predictor):
     pytest.importorskip("fastapi")
@@ -146,7 +127,7 @@ def serve(height_predictor):
     def url(predictor=None):
         key = id(predictor) if predictor is not None else 0
         if key not in servers:
-            servers[key] = _start(create_app(predictor or height_predictor, top_k=3))
+            servers[key] = start_server(create_app(predictor or height_predictor, top_k=3))
         return f"http://127.0.0.1:{servers[key][2].getsockname()[1]}/grasps"
 
     yield url

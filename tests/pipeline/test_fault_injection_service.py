@@ -11,7 +11,6 @@ import io
 import json
 import socket
 import struct
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -27,24 +26,11 @@ from egagrasp.pipeline.service import ServiceLimits, create_app, encode_array  #
 
 pytestmark = pytest.mark.fault
 
+from server_helpers import start_server  # noqa: E402
+
 TIMEOUT = 30.0
 H, W = 96, 128
 INTR = {"fx": 100.0, "fy": 100.0, "cx": 63.5, "cy": 47.5}
-
-
-def start_server(app):
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))
-    srv = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=srv.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    t_end = time.monotonic() + 20
-    while not srv.started:
-        if time.monotonic() > t_end or not thread.is_alive():
-            raise RuntimeError("the uvicorn server did not start")
-        time.sleep(0.05)
-    return srv, thread, sock
 
 
 @pytest.fixture(scope="module")

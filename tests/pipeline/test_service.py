@@ -5,9 +5,6 @@ from __future__ import annotations
 
 import base64
 import json
-import socket
-import threading
-import time
 import urllib.error
 import urllib.request
 from concurrent.futures import ThreadPoolExecutor
@@ -19,6 +16,8 @@ import pytest
 pytest.importorskip("fastapi")
 uvicorn = pytest.importorskip("uvicorn")
 
+from server_helpers import start_server  # noqa: E402
+
 from egagrasp.pipeline.service import create_app, encode_array  # noqa: E402
 
 TIMEOUT = 30.0  # s per request: every request is bounded
@@ -27,20 +26,8 @@ TIMEOUT = 30.0  # s per request: every request is bounded
 @pytest.fixture(scope="module")
 def server(height_predictor):
     app = create_app(height_predictor, top_k=3)
-    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-    sock.bind(("127.0.0.1", 0))  # loopback only, a free port chosen by the OS
-    port = sock.getsockname()[1]
-    config = uvicorn.Config(app, log_level="warning", lifespan="off")
-    srv = uvicorn.Server(config)
-    thread = threading.Thread(target=srv.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    t_end = time.monotonic() + 20
-    while not srv.started:
-        if time.monotonic() > t_end or not thread.is_alive():
-            raise RuntimeError("the uvicorn server did not start")
-        time.sleep(0.05)
-    yield f"http://127.0.0.1:{port}"
+    srv, thread, sock = start_server(app)
+    yield f"http://127.0.0.1:{sock.getsockname()[1]}"
     srv.should_exit = True
     thread.join(10)
     sock.close()

@@ -373,7 +373,10 @@ class ImageGraspDataset(GraspDataset):
 
         path = self._camera_file(i)
         if path is not None:
-            return CameraIntrinsics.from_json(path)
+            try:
+                return CameraIntrinsics.from_json(path)
+            except ValueError as exc:  # a FileError: training's skip wrapper counts it
+                raise io.FileError(str(exc), path, "unreadable_file") from None
         if self.default_camera is not None:
             return CameraIntrinsics.from_dict(self.default_camera)
         raise DatasetError(f"item {self.items[i].item_id}: a camera-aware (topdown) model needs "

@@ -92,7 +92,12 @@ class FolderDataset(ImageGraspDataset):
                                if p.is_file()), None)
             depth_scale = None
             if depth_path is not None and depth_path.suffix in (".png", ".npy"):
-                depth_scale = _depth_scale(label, prefix)
+                try:
+                    depth_scale = _depth_scale(label, prefix)
+                except DatasetError as exc:  # a damaged camera file: skip its frame, counted
+                    skipped["unreadable_file"] += 1
+                    warnings.warn(f"{exc}; image skipped", io.LabelWarning, stacklevel=2)
+                    continue
             mask = label.with_name(f"{prefix}_mask.png")
             if needs_rgb(prep) and not rgb.is_file():
                 skipped["image_missing_rgb"] += 1

@@ -695,9 +695,18 @@ def read_samples(folder: str | os.PathLike, board: BoardSpec | None = None,
         raise CalibrationError(f"{index}: expected a list of samples")
     meta = data if isinstance(data, dict) else {}
     intr = None
-    if (folder / "camera.json").is_file():
-        intr = CameraIntrinsics.from_json(folder / "camera.json")
-        cam = json.loads((folder / "camera.json").read_text())
+    cam_path = folder / "camera.json"
+    if cam_path.is_file():
+        # bounded as every reader (MAX_SIDE_FILE_BYTES, MAX_JSON_DEPTH); one JSON object
+        cam = _read_json(cam_path, f"{cam_path} not found", f"camera file {cam_path}")
+        if not isinstance(cam, dict):
+            raise CalibrationError(f"camera file {cam_path} must hold a JSON object {{width, "
+                                   f"height, fx, fy, cx, cy[, dist]}}, got "
+                                   f"{type(cam).__name__}")
+        try:
+            intr = CameraIntrinsics.from_json(cam_path)
+        except ValueError as exc:  # names the file (and the key at fault)
+            raise CalibrationError(str(exc)) from None
         if dist is None and cam.get("dist") is not None:
             dist = cam["dist"]
     A, B, notes = [], [], []
@@ -736,8 +745,10 @@ def calibrate_from_folder(folder: str | os.PathLike, mode: str | None = None,
     """:func:`read_samples` + :func:`solve_hand_eye`; ``mode``/``board`` default to what
     ``samples.json`` records.  Returns (calibration, notes)."""
     folder = Path(folder)
-    probe = json.loads((folder / "samples.json").read_text()) \
-        if (folder / "samples.json").is_file() else {}
+    index = folder / "samples.json"
+    # bounded as every reader (MAX_SIDE_FILE_BYTES, MAX_JSON_DEPTH); read_samples says what
+    # a missing one should hold
+    probe = _read_json(index, f"{index} not found", str(index)) if index.is_file() else {}
     if isinstance(probe, dict):
         if board is None and probe.get("board"):
             board = BoardSpec.from_dict(probe["board"])

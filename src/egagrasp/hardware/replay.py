@@ -84,13 +84,20 @@ class ReplayCamera:
         self.pairs = find_frames(self.folder)
         cam_path = self.folder / "camera.json"
         if not cam_path.is_file():
+            if cam_path.exists():  # a folder, or a link to a device such as /dev/zero
+                raise DatasetError(f"camera file {cam_path} is not a regular file: a replay "
+                                   "folder needs the intrinsics as JSON (fx, fy, cx, cy, "
+                                   "width, height, depth_scale)")
             raise DatasetError(f"{cam_path} not found: a replay folder needs the intrinsics "
                                "(fx, fy, cx, cy, width, height, depth_scale)")
         self._camera_json = cam_path
         from egagrasp.data.checks import check_intrinsics
         from egagrasp.data.frames import read_camera_dict
 
-        raw = read_camera_dict(cam_path)  # a JSON object with fx, fy, cx, cy, or DatasetError
+        # a JSON object with fx, fy, cx, cy — read with the bound of every reader (at most
+        # MAX_SIDE_FILE_BYTES, nesting at most MAX_JSON_DEPTH levels) — or DatasetError
+        # naming the file
+        raw = read_camera_dict(cam_path)
         size = (raw.get("width"), raw.get("height"))
         if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size):
             img = cv2.imread(str(self.pairs[0][0]), cv2.IMREAD_UNCHANGED)  # the first image's
@@ -99,7 +106,8 @@ class ReplayCamera:
                                    f"decode (and {cam_path} gives no width and height)")
             size = (img.shape[1], img.shape[0])
         # plausible for that size (egagrasp.data.checks, as every entry point); every frame
-        # read is checked against its own size by read_frame
+        # read is checked against its own size by read_frame (a frame of another size is
+        # refused and counted there, not here)
         self._intrinsics = check_intrinsics(raw, *size, owner=f"camera file {cam_path}",
                                             key=f"camera file {cam_path}: {{}}", path=cam_path)
         self.loop = loop

@@ -20,12 +20,22 @@ Endpoints (frames are known by index only; no name or path comes from the client
 
 Every 4xx leaves the files as they were: 404 unknown frame, 400 a body that is not JSON
 (``NaN``/``Infinity`` included) or nests deeper than 64 levels, 413 a body over 1 MiB, 422
-any other invalid content (see :func:`egagrasp.label.store.parse_put_body`), 403 a frame
-with a file that resolves to outside the folder (a link: never served) and any request whose
-``Host`` or ``Origin`` is not this server's (DNS rebinding: a page of another site that
-resolves its name to 127.0.0.1).  A write that fails answers 507 (no space: full disk,
-quota, file-size limit) or 403 (read-only folder), naming the file; the store refuses to
-start on a folder it cannot write.
+any other invalid content (see :func:`egagrasp.label.store.parse_put_body`; a grasp the
+shared check :func:`egagrasp.data.checks.check_grasp` refuses included, with ``field``
+``grasps[i]``), 403 a frame with a file that resolves to outside the folder (a link: never
+served) and any request whose ``Host`` or ``Origin`` is not this server's (DNS rebinding: a
+page of another site that resolves its name to 127.0.0.1).  A write that fails answers 507
+(no space: full disk, quota, file-size limit) or 403 (read-only folder), naming the file; the
+store refuses to start on a folder it cannot write.
+
+A frame the shared frame check refuses (:meth:`egagrasp.label.store.LabelStore.check`:
+camera file unreadable or implausible for the image, depth without a valid pixel or not in
+plausible metres, colour and depth of different sizes) answers 422 on ``GET /api/frames/{i}``
+(the page shows it in its error line), ``depth.png`` and ``PUT …/grasps`` (nothing written),
+and its suggestions are ``[]`` with the refusal as ``error`` (the model does not run on it);
+``rgb.png`` serves the colour file as it is; a file that cannot be decoded answers 500.  Error
+answers are ``{"detail": message}`` plus, where known, ``file`` (relative to the folder),
+``field`` (the key or request field) and ``reason`` (what a dataset counts the frame as).
 """
 
 from __future__ import annotations
@@ -201,7 +211,8 @@ def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | Non
 
     @app.exception_handler(StoreError)
     async def store_error(request: Any, exc: StoreError) -> Any:
-        return JSONResponse({"detail": str(exc)}, exc.status)
+        # the message, and the file / field / reason at fault where the store knows them
+        return JSONResponse(exc.to_dict(), exc.status)
 
     @app.exception_handler(EgaGraspError)
     async def file_error(request: Any, exc: EgaGraspError) -> Any:

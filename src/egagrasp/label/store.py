@@ -35,9 +35,15 @@ from typing import Any
 import cv2
 import numpy as np
 
-from egagrasp.data import io
-from egagrasp.data.frames import DEPTH_SUFFIXES, RGB_SUFFIX, FrameFiles, find_frames
-from egagrasp.errors import EgaGraspError
+from egagrasp.data import checks, io
+from egagrasp.data.frames import (
+    DEPTH_SUFFIXES,
+    RGB_SUFFIX,
+    FrameFiles,
+    find_frames,
+    read_camera_json,
+)
+from egagrasp.errors import DatasetError, EgaGraspError
 from egagrasp.fileio import MAX_JSON_DEPTH, json_depth_error, read_bounded
 from egagrasp.grasp import geometry
 
@@ -62,11 +68,25 @@ NOT_ALLOWED = {errno.EACCES, errno.EPERM, errno.EROFS}
 
 
 class StoreError(EgaGraspError, ValueError):
-    """A bad request or a missing frame; ``status`` is the HTTP status to answer with."""
+    """A bad request or a missing frame; ``status`` is the HTTP status to answer with.
 
-    def __init__(self, message: str, status: int = 422) -> None:
+    ``file`` (the file at fault, relative to the frame folder), ``field`` (the key or
+    request field at fault) and ``reason`` (what a dataset counts a skipped frame as, see
+    :mod:`egagrasp.data.checks`) are answered beside the message where they are known."""
+
+    def __init__(self, message: str, status: int = 422, *, file: str | None = None,
+                 field: str | None = None, reason: str | None = None) -> None:
         super().__init__(message)
         self.status = status
+        self.file, self.field, self.reason = file, field, reason
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"detail": message[, "file", "field", "reason"]}``: the JSON of the answer."""
+        out: dict[str, Any] = {"detail": str(self)}
+        for k in ("file", "field", "reason"):
+            if getattr(self, k) is not None:
+                out[k] = getattr(self, k)
+        return out
 
 
 def grasp_dicts(grasps: np.ndarray) -> list[dict[str, float]]:
@@ -156,7 +176,11 @@ def parse_put_body(raw: bytes, shape: tuple[int, int]
     Body: ``{"grasps": [{"x", "y", "angle", "opening", "jaw", "origin", "from"?}, …],
     "rejected": [{"x", "y", "angle", "opening", "jaw"}, …]}`` (pixels of the frame's image
     of ``shape`` (H, W), angle in rad).  Raises :class:`StoreError` (400: not JSON, 413: too
-    large, 422: anything else wrong); nothing is written by this function.
+    large, 422: anything else wrong); nothing is written by this function.  Every grasp
+    also passes the grasp check the datasets apply to labels
+    (:func:`egagrasp.data.checks.check_grasp`: its centre at most
+    :data:`~egagrasp.data.checks.GRASP_MARGIN` of the image outside it), so what is saved
+    is what training keeps; a refusal names ``grasps[i]`` (:attr:`StoreError.field`).
     """
     body = loads_body(raw)
     if not isinstance(body, dict):
@@ -169,7 +193,15 @@ def parse_put_body(raw: bytes, shape: tuple[int, int]
     rows, records = [], []
     for i, g in enumerate(_list(body, "grasps", LIMITS["max_grasps"])):
         where = f"grasps[{i}]"
-        rows.append(_grasp(g, where, shape, ("origin", "from")))
+        row = _grasp(g, where, shape, ("origin", "from"))
+        # the grasp check every entry point shares (what a dataset drops is never saved):
+        # finite, opening and jaw > 0 and within two image diagonals, the centre at most
+        # GRASP_MARGIN of the image outside it
+        try:
+            checks.check_grasp(row, shape, where)
+        except checks.InputError as exc:
+            raise StoreError(str(exc), field=where, reason=exc.reason) from None
+        rows.append(row)
         origin = g.get("origin")
         if origin not in ORIGINS:
             raise StoreError(f"{where}.origin must be one of {', '.join(ORIGINS)}, got "
@@ -271,6 +303,8 @@ class LabelStore:
         self._suggestions: dict[int, dict[str, Any]] = {}
         self._shapes: dict[int, tuple[int, int]] = {}
         self._counts: dict[int, int | None] = {}
+        #: frame index → (its files' versions, the frame check's refusal or None)
+        self._checked: dict[int, tuple[tuple, StoreError | None]] = {}
 
     # -------------------------------------------------------------------------- reading
 
@@ -309,6 +343,85 @@ class LabelStore:
                 rel = p.relative_to(self.folder) if p.is_relative_to(self.folder) else p
                 return (f"{rel.as_posix()} resolves to a file outside the frame folder "
                         f"{self.folder} (a link?): refused, frame files must lie inside it")
+        return None
+
+    def _rel(self, path: str | os.PathLike | None) -> str | None:
+        """``path`` as the answers name it: relative to the frame folder (POSIX)."""
+        if path is None:
+            return None
+        p = Path(path)
+        return p.relative_to(self.folder).as_posix() if p.is_relative_to(self.folder) \
+            else str(p)
+
+    @staticmethod
+    def _versions(ff: FrameFiles) -> tuple:
+        """What the frame check of ``ff`` depends on: its images' and camera file's path,
+        size, mtime and inode (a replaced or rewritten file is checked again)."""
+        out = []
+        for p in (ff.rgb, ff.depth, ff.camera):
+            try:
+                st = None if p is None else p.stat()
+            except OSError:
+                st = None
+            out.append(None if st is None else (str(p), st.st_size, st.st_mtime_ns, st.st_ino))
+        return tuple(out)
+
+    def check(self, i: int) -> None:
+        """The frame check every entry point shares (:mod:`egagrasp.data.checks`) on frame
+        ``i`` as it is read for display and suggestions: the camera file readable and
+        holding the intrinsics; the depth in plausible metres with a valid pixel
+        (:func:`~egagrasp.data.checks.check_frame`); colour and depth of one size; the
+        intrinsics plausible for the image and of its size
+        (:func:`~egagrasp.data.checks.check_intrinsics`).
+
+        Raises:
+            StoreError: 422 naming the file (``file``) and, where one is at fault, the key
+                (``field``), with the ``reason`` a dataset would skip the frame for; 403/404
+                as :meth:`frame`.
+            egagrasp.data.io.FileError: a file that cannot be decoded at all (answered 500
+                naming it, as every read failure).
+
+        The result is kept until one of the frame's files changes (size, mtime, inode)."""
+        ff = self.frame(i)
+        versions = self._versions(ff)
+        hit = self._checked.get(i)
+        if hit is None or hit[0] != versions:
+            hit = (versions, self._frame_problem(ff))
+            self._checked[i] = hit
+        problem = hit[1]
+        if problem is not None:  # a fresh exception each time (the cached one keeps none)
+            raise StoreError(str(problem), problem.status, file=problem.file,
+                             field=problem.field, reason=problem.reason)
+
+    def _frame_problem(self, ff: FrameFiles) -> StoreError | None:
+        """Why frame ``ff`` is refused (:meth:`check`), None when it passes."""
+        cam = ff.camera
+        if cam is not None:
+            try:  # bounded (MAX_SIDE_FILE_BYTES, MAX_JSON_DEPTH), an object, the intrinsics
+                read_camera_json(cam)
+            except DatasetError as exc:
+                return StoreError(str(exc), file=self._rel(cam),
+                                  reason=getattr(exc, "reason", "unreadable_file"))
+        try:
+            rgb, depth, intrinsics = ff.read()
+        except io.FileError as exc:
+            if exc.reason == "unreadable_file":
+                raise  # cannot be decoded: the read error every endpoint answers (500)
+            return StoreError(str(exc), file=self._rel(exc.path), reason=exc.reason)
+        except DatasetError as exc:  # colour and depth of different sizes
+            return StoreError(str(exc), file=self._rel(ff.depth),
+                              reason=getattr(exc, "reason", "size_mismatch"))
+        try:
+            checks.check_frame(rgb, depth, None, rgb_name=f"colour image {ff.rgb}",
+                               depth_name=f"depth image {ff.depth}",
+                               path=ff.depth if depth is not None else ff.rgb)
+            if intrinsics is not None:
+                h, w = (rgb if rgb is not None else depth).shape[:2]
+                checks.check_intrinsics(intrinsics, w, h, owner=f"camera file {cam}",
+                                        key=f"camera file {cam}: {{}}", path=cam)
+        except checks.InputError as exc:
+            return StoreError(str(exc), file=self._rel(exc.path), field=exc.field,
+                              reason=exc.reason)
         return None
 
     def name(self, i: int) -> str:
@@ -355,10 +468,13 @@ class LabelStore:
             out.append(row)
         return out
 
-    def info(self, i: int) -> dict[str, Any]:
+    def info(self, i: int, check: bool = True) -> dict[str, Any]:
         """Frame ``i``: name, size, saved grasps with their origins, rejected suggestions,
-        who labelled it and when."""
+        who labelled it and when; with ``check``, only for a frame that passes
+        :meth:`check` (what the page loads a frame with)."""
         ff = self.frame(i)
+        if check:
+            self.check(i)
         h, w = self.shape(i)
         labelled = ff.grasps.is_file()
         grasps = grasp_dicts(ff.read_grasps()) if labelled else []
@@ -384,10 +500,21 @@ class LabelStore:
     def suggestions(self, i: int) -> dict[str, Any]:
         """The model's suggestions for frame ``i`` (computed once, then cached):
         ``{"enabled", "suggestions": [{"rank", "x", "y", "angle", "opening", "jaw"}],
-        "error"?}``."""
+        "error"?}``.  A frame :meth:`check` refuses gets none: ``error`` is the refusal
+        (with its ``file``, ``field``, ``reason``), the model is not run on it and nothing
+        is cached (a fixed file is checked again)."""
         self.frame(i)
         if self.suggest is None:
             return {"enabled": False, "suggestions": []}
+        try:  # no suggestions on a frame the shared checks refuse: say why instead
+            self.check(i)
+        except StoreError as exc:
+            if exc.status != 422:
+                raise
+            return {"enabled": True, "suggestions": [], "error": str(exc),
+                    **{k: v for k, v in exc.to_dict().items() if k != "detail"}}
+        except (EgaGraspError, ValueError, OSError) as exc:  # a file that cannot be read
+            return {"enabled": True, "suggestions": [], "error": str(exc)}
         if i in self._suggestions:
             return self._suggestions[i]
         with self._suggest_lock:
@@ -404,7 +531,9 @@ class LabelStore:
         return self._suggestions[i]
 
     def rgb_png(self, i: int) -> bytes:
-        """Frame ``i``'s colour image as PNG (a grey rendering of the depth without one)."""
+        """Frame ``i``'s colour image as PNG (a grey rendering of the depth without one).
+        The colour file is served as it is, without :meth:`check`: the page loads a frame
+        with :meth:`info`, which refuses a frame the shared checks refuse."""
         ff = self.frame(i)
         if ff.rgb is not None:
             data = read_bounded(ff.rgb, MAX_IMAGE_BYTES, "colour image")
@@ -422,6 +551,7 @@ class LabelStore:
         ff = self.frame(i)
         if ff.depth is None:
             raise StoreError(f"frame {self.name(i)} has no depth file", 404)
+        self.check(i)  # 422 for a refused frame, 500 for a file that cannot be decoded
         _, depth, _ = ff.read()
         bgr = cv2.applyColorMap(255 - _normalised(depth), cv2.COLORMAP_TURBO)
         alpha = np.where(np.isfinite(depth), 255, 0).astype(np.uint8)
@@ -433,6 +563,7 @@ class LabelStore:
         """Check the ``PUT`` body ``raw`` (see :func:`parse_put_body`) and, only when it is
         valid, write the frame's grasps and sidecar; returns the new :meth:`info`."""
         ff = self.frame(i)
+        self.check(i)  # no labels for a frame the shared checks refuse (nothing written)
         grasps, records, rejected = parse_put_body(raw, self.shape(i))
         with self._lock:
             side = {k: v for k, v in ff.read_sidecar().items() if k not in OWN_SIDECAR_KEYS}
@@ -471,4 +602,4 @@ class LabelStore:
             except OSError as exc:
                 raise write_error(exc, ff.sidecar, "write" if other else "remove",
                                   done) from None
-        return self.info(i)
+        return self.info(i, check=False)  # unlabelling needs no usable frame
