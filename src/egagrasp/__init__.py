@@ -1,10 +1,13 @@
 """egagrasp: pixel-wise robotic grasp detection with EGA-Net.
 
-Layers (low to high): ``grasp`` (geometry, metric, targets, post-processing) and ``models``
-depend on nothing of the project; ``data`` uses ``grasp``; ``engine`` uses ``models`` + ``data``;
-``sim`` and ``hardware`` implement the camera/robot protocols; ``pipeline`` joins them; ``cli``
-sits on top.  Heavy optional pieces (pybullet, pyrealsense2, ur-rtde, onnxruntime, fastapi) are
-imported lazily where they are used.
+Layers (low to high; a module imports only its own layer and those below, checked by
+``tests/test_layers.py``; docs/architecture.md names every module): ``errors``, ``fileio`` →
+``grasp`` (geometry, metric, targets, post-processing), ``preprocessing``, ``machine`` →
+``camera``, ``models`` → ``topdown`` → ``data`` → ``viz`` → ``engine`` → ``plan`` (the one grasp
+planner, for the simulator and the robot) and ``label`` → ``sim`` → ``hardware`` (the
+camera/robot protocols and devices; ``hardware.simulated`` wraps ``sim``) → ``pipeline`` (loop,
+cell file, factories, service) → ``bench`` → ``cli``.  Heavy optional pieces (pybullet,
+pyrealsense2, ur-rtde, onnxruntime, fastapi) are imported lazily where they are used.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -51,12 +51,23 @@ def _save(fig: Figure, path: str | os.PathLike | None) -> None:
     fig.savefig(path, dpi=fig.dpi, format="png")
 
 
-def draw_grasps(ax: Any, grasps: np.ndarray, color: str = PRED_COLOR, linewidth: float = 2.0,
-                alpha: float = 1.0, label: str | None = None) -> None:
-    """Draw grasps (N, 5) on ``ax`` in its data (pixel) coordinates (see the module doc)."""
+def draw_grasps(ax: Any, grasps: np.ndarray, color: Any = PRED_COLOR, linewidth: float = 2.0,
+                alpha: float = 1.0, label: str | None = None, scale: float = 1.0) -> Any:
+    """Draw grasps (N, 5) on ``ax`` in its data (pixel) coordinates (see the module doc).
+
+    The one grasp drawing of the project: ``ax`` is a matplotlib axes (figures), or a BGR
+    uint8 image (H×W×3, drawn in place with OpenCV and returned: the simulated benchmark's
+    trial images, the robot loop's attempt images).  On an image the grasps are in source
+    pixels and drawn ``scale``× (pixel centres stay centres), ``color`` is a matplotlib
+    colour or a (B, G, R) tuple of ints, the jaws ``1.5·linewidth`` px, the opening edges
+    ``0.6·linewidth`` px (solid), the centre a dot of radius ``1.5·linewidth``; ``label``
+    is ignored there.
+    """
     g = geometry.as_grasps(grasps)
+    if isinstance(ax, np.ndarray):
+        return _draw_grasps_image(ax, g, color, linewidth, alpha, scale)
     if len(g) == 0:
-        return
+        return None
     p = geometry.to_polygons(g)  # p0→p1 along the opening axis, p1→p2 across (a jaw)
     jaws = np.concatenate([p[:, [1, 2]], p[:, [3, 0]]])
     opening = np.concatenate([p[:, [0, 1]], p[:, [2, 3]]])
@@ -65,6 +76,45 @@ def draw_grasps(ax: Any, grasps: np.ndarray, color: str = PRED_COLOR, linewidth:
     ax.add_collection(LineCollection(jaws, colors=color, linewidths=1.5 * linewidth,
                                      alpha=alpha, label=label, capstyle="round"))
     ax.plot(g[:, 0], g[:, 1], "o", color=color, markersize=2.5 * linewidth, alpha=alpha)
+    return None
+
+
+def _bgr(color: Any) -> tuple[int, int, int]:
+    if isinstance(color, str):
+        from matplotlib.colors import to_rgb
+
+        r, g, b = (int(round(255 * c)) for c in to_rgb(color))
+        return b, g, r
+    b, g, r = (int(c) for c in color)
+    return b, g, r
+
+
+def _draw_grasps_image(img: np.ndarray, g: np.ndarray, color: Any, linewidth: float,
+                       alpha: float, scale: float) -> np.ndarray:
+    import cv2
+
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"draw_grasps draws on a BGR uint8 H×W×3 image, got {img.dtype} "
+                         f"{img.shape}")
+    if len(g) == 0:
+        return img
+    colour = _bgr(color)
+    canvas = img if alpha >= 1.0 else img.copy()
+    g = g.astype(np.float64).copy()
+    g[:, :2] = (g[:, :2] + 0.5) * scale - 0.5
+    g[:, geometry.OPENING:] *= scale
+    jaw = max(1, int(round(1.5 * linewidth)))
+    edge = max(1, int(round(0.6 * linewidth)))
+    dot = max(1, int(round(1.5 * linewidth)))
+    for poly, centre in zip(np.rint(geometry.to_polygons(g)).astype(np.int32),
+                            np.rint(g[:, :2]).astype(int), strict=True):
+        for a, b, thick in ((0, 1, edge), (2, 3, edge), (1, 2, jaw), (3, 0, jaw)):
+            cv2.line(canvas, tuple(int(v) for v in poly[a]), tuple(int(v) for v in poly[b]),
+                     colour, thick, cv2.LINE_AA)
+        cv2.circle(canvas, (int(centre[0]), int(centre[1])), dot, colour, -1, cv2.LINE_AA)
+    if canvas is not img:
+        cv2.addWeighted(canvas, alpha, img, 1.0 - alpha, 0.0, dst=img)
+    return img
 
 
 def _cmap(name: str) -> Any:

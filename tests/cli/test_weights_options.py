@@ -36,13 +36,23 @@ def test_weights_default_and_backend_choices():
     ["run", "--camera", "replay:{d}"],
     ["export", "--out", "{tmp}/m.onnx"],
     ["evaluate", "--dataset", "cornell", "--root", "{tmp}"],
-    ["label", "{tmp}"],
+    ["label", "{tmp}/frames"],  # a folder with a frame: label checks its folder first
 ], ids=lambda a: " ".join(a[:2]))
 def test_missing_packaged_weights_is_a_clear_error(argv, tmp_path, tabletop_dir, monkeypatch,
                                                     capsys):
     empty = tmp_path / "no-weights"
     empty.mkdir()
     monkeypatch.setattr(hub, "weights_dir", lambda: empty)  # an installation without them
+    if argv[0] == "label":
+        import cv2
+
+        from egagrasp.camera import CameraIntrinsics
+        from egagrasp.data.frames import write_frame
+
+        rgb = cv2.cvtColor(cv2.imread(str(tabletop_dir / "color.png")), cv2.COLOR_BGR2RGB)
+        depth = cv2.imread(str(tabletop_dir / "depth.png"), cv2.IMREAD_UNCHANGED) * 0.001
+        write_frame(tmp_path / "frames", rgb, depth,
+                    CameraIntrinsics.from_json(tabletop_dir / "camera.json"))
     rc = main([a.format(d=tabletop_dir, tmp=tmp_path) for a in argv])
     err = capsys.readouterr().err
     assert rc == 2

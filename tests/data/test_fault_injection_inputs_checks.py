@@ -225,10 +225,30 @@ def test_something_stands_on_the_support(box_cm, height_m, noise, expected):
     assert (s.message is None) is expected
     if not expected:
         assert s.message.startswith("no object above the support: ")
-        assert "more than 1 cm above the fitted support (need ≥ 5 cm²)" in s.message
+        assert "more than 1 cm above the fitted support and 0.0 cm² has no depth " \
+            "reading (need ≥ 5 cm² of either)" in s.message
     allowed = np.zeros((160, 240), bool)  # outside the camera's view / the workspace
     assert not checks.object_above_support(_table(box_cm, height_m, noise), 0.0025,
                                            allowed).object
+
+
+@pytest.mark.parametrize("hole_cm, expected", [(0.0, False), (1.5, False), (3.0, True)])
+def test_a_hole_of_the_depth_counts_as_something_on_the_support(hole_cm, expected):
+    """Glass shows as a hole, not as height: an empty, flat table whose depth has a
+    hole_cm × hole_cm hole inside the seen region (3 cm: 9 cm² ≥ 5 cm²) is not empty; gaps of
+    one pixel between sparse samples are no hole."""
+    res = 0.0025
+    observed = np.ones((160, 240), bool)
+    observed[::2, 1::2] = False  # a sampling gap every other pixel: not a hole
+    n = int(round(hole_cm / 100 / res))
+    observed[80 - n // 2:80 - n // 2 + n, 120 - n // 2:120 - n // 2 + n] = False
+    s = checks.object_above_support(_table(0.0, 0.0, 0.0), res, observed=observed)
+    assert s.object is expected, s
+    assert s.unseen_m2 == pytest.approx((hole_cm / 100) ** 2 if expected else 0.0, abs=2e-4)
+    # outside the seen region (not allowed: outside the view) a hole does not count
+    allowed = np.zeros((160, 240), bool)
+    assert not checks.object_above_support(_table(0.0, 0.0, 0.0), res, allowed,
+                                           observed=observed).object
 
 
 def test_checks_import_only_what_the_data_layer_may():

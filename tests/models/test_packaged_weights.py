@@ -60,9 +60,9 @@ def _trial(box: str):
         found = policy(frame)
         assert found.best is not None, f"no grasp predicted on {box}"
         assert np.isfinite(found.scores).all()
-        u, v = (int(round(c)) for c in found.best[:2])
+        u, v = (int(round(c)) for c in found.best.grasp[:2])
         on_object = bool(frame.seg[v, u] in scene.bodies)
-        res, _ = attempt_grasp(world, Gripper(world), found.best, frame.depth,
+        res, _ = attempt_grasp(world, Gripper(world), found.best.grasp, frame.depth,
                                frame.intrinsics, frame.T_world_camera, "vertical",
                                objects=scene.bodies)
         return on_object, res

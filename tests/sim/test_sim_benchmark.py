@@ -105,7 +105,12 @@ def test_model_policy_through_predictor(world):
 
     policy = ModelPolicy(Predictor(Backend()), name="stand-in")
     plan = policy(frame)
-    assert abs(plan.best[0] - u) < 1.5 and abs(plan.best[1] - v) < 1.5
-    res, pose = attempt_grasp(world, gripper, plan.best, frame.depth, frame.intrinsics,
+    best = plan.best
+    assert abs(best.grasp[0] - u) < 1.5 and abs(best.grasp[1] - v) < 1.5
+    # the planner's pose is the trial's: the frame's camera pose as the calibration
+    assert best.calibrated and np.allclose(plan.T_base_camera, frame.T_world_camera)
+    assert np.allclose(best.pose.approach, [0, 0, -1])  # vertical by default
+    res, pose = attempt_grasp(world, gripper, best.grasp, frame.depth, frame.intrinsics,
                               frame.T_world_camera, objects=[box])
+    assert np.allclose(pose.p_base, best.pose.p_base) and pose.width_m == best.pose.width_m
     assert res.success, res

@@ -25,7 +25,7 @@ def _run(world, index, seed=3):
     gripper = Gripper(world)
     camera = SimCamera()
     frame = camera.capture(world, scene.materials, plan.rng("camera"))
-    grasp = AnalyticPolicy(camera.table_depth())(frame).best
+    grasp = AnalyticPolicy(camera.table_depth())(frame).best.grasp  # (5,) pixels
     res, _ = attempt_grasp(world, gripper, grasp, frame.depth, frame.intrinsics,
                            frame.T_world_camera, objects=scene.bodies)
     return (plan.objects, np.array([world.pose(b) for b in scene.bodies]), frame.rgb,

@@ -305,7 +305,7 @@ def bench_label(frames_dir: str | os.PathLike | None = None,
 
     gpu = "" if torch.cuda.is_available() else ", no GPU"
     if predictor is None:
-        from egagrasp.cli.run_cmd import load_predictor
+        from egagrasp.pipeline.factories import load_predictor
 
         predictor = load_predictor(weights)
     rows = []

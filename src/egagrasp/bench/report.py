@@ -3,35 +3,14 @@
 from __future__ import annotations
 
 import os
-import platform
 import re
 import time
 from pathlib import Path
 
 import torch
 
-
-def describe_machine() -> str:
-    """One line naming the CPU (and GPU when present), cores, memory, torch version."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    mem = ""
-    try:
-        kb = int(Path("/proc/meminfo").read_text().split()[1])
-        mem = f", {kb / 2**20:.0f} GiB RAM"
-    except (OSError, ValueError, IndexError):
-        pass
-    gpu = ""
-    if torch.cuda.is_available():
-        gpu = f", GPU {torch.cuda.get_device_name(0)}"
-    return (f"{cpu}, {os.cpu_count()} logical cores{mem}{gpu}; torch {torch.__version__}, "
-            f"{torch.get_num_threads()} threads")
+# the machine line lives in a low module (engine.compare records it too); named here as before
+from egagrasp.machine import describe_machine  # noqa: F401
 
 
 def matmul_gflops(n: int = 1024, repeats: int = 20, device: str = "cpu") -> float:

@@ -164,16 +164,11 @@ def predict_frame(predictor: Any, rgb: Any, depth: Any, camera: dict | None,
 
 
 def no_grasp_reason(out: dict[str, Any]) -> str:
-    """Why :func:`predict_frame`'s answer ``out`` holds no grasp, in one line."""
-    support = out.get("support") or {}
-    if support.get("object") is False:
-        return support["message"]  # "no object above the support: …"
-    dropped = out.get("dropped") or []
-    if dropped:
-        reasons = sorted({d["reason"] for d in dropped})
-        return (f"all {len(dropped)} candidate(s) were dropped ({'; '.join(reasons[:3])}"
-                f"{', …' if len(reasons) > 3 else ''})")
-    return "no quality peak reached the threshold"
+    """Why :func:`predict_frame`'s answer ``out`` holds no grasp, in one line
+    (:func:`egagrasp.plan.no_grasp_reason`, the planner's own wording)."""
+    from egagrasp.plan import no_grasp_reason as reason
+
+    return reason(out)
 
 
 def describe(g: dict[str, Any]) -> str:

@@ -18,8 +18,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-CAMERAS = "realsense[:SERIAL] | replay:DIR | sim"
-ROBOTS = "ur:HOST | sim | dry-run | none"
+# the factories are library code (egagrasp.pipeline.factories, standard library imports only);
+# imported here under their former names for the commands that use them (capture, calibrate,
+# label, serve, bench)
+from egagrasp.pipeline.factories import (  # noqa: F401
+    CAMERAS,
+    ROBOTS,
+    load_predictor,
+    open_camera,
+    open_robot,
+    open_sim_cell,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -39,6 +48,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="cell JSON: {safety: {...}, loop: {home, place, ...}, ur: {...}}")
     p.add_argument("--attempts", type=int, default=1, help="grasp attempts (default 1)")
     p.add_argument("--top-k", type=int, default=5, help="ranked grasps per frame")
+    p.add_argument("--no-support-check", action="store_true",
+                   help="plan even where nothing stands above the fitted support: for "
+                        "glassware, which a depth camera barely sees (docs/model-card.md)")
     p.add_argument("--explore", type=float, default=None, metavar="P",
                    help="collect training data with exploration: each attempt tries the "
                         "top-k grasps in a random order with probability P (default 0; "
@@ -94,96 +106,13 @@ def add_sim_cell_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulation seed")
 
 
-def open_sim_cell(args: Any) -> Any:
-    from egagrasp.cli.sim_cmd import _kinds, _materials
-    from egagrasp.hardware.simulated import SimCell
-
-    kinds = _kinds(args.sim_kinds) if args.sim_kinds else None
-    return SimCell(layout=args.sim_layout, seed=args.seed, split=args.sim_split, kinds=kinds,
-                   fresh_scenes=args.sim_fresh_scenes, tilt_deg=args.sim_tilt,
-                   distance_m=args.sim_distance, n_objects=args.sim_n_objects,
-                   materials=_materials(args.sim_materials))
-
-
-def load_predictor(weights: str, model: str | None = None, device: str = "cpu",
-                   threshold: float | None = None, backend: str = "torch",
-                   model_options: dict | None = None) -> Any:
-    """A :class:`~egagrasp.engine.predict.Predictor` of ``weights`` (anything
-    :func:`egagrasp.models.open_model` opens, with ``--model-option`` pairs as
-    ``model_options``) on ``backend``."""
-    from egagrasp.engine.predict import Predictor
-    from egagrasp.models import open_model
-
-    post = {} if threshold is None else {"threshold": float(threshold)}
-    return Predictor(open_model(weights, model=model, backend=backend,
-                                **(model_options or {})),
-                     device=device, postprocess=post)
-
-
 def _read_cell(path: str | None) -> dict[str, Any]:
-    """The validated cell file (``{}`` without one): see :func:`egagrasp.pipeline.loop.read_cell`."""
+    """The validated cell file (``{}`` without one): see :func:`egagrasp.pipeline.cell.read_cell`."""
     if path is None:
         return {}
-    from egagrasp.pipeline.loop import read_cell
+    from egagrasp.pipeline.cell import read_cell
 
     return read_cell(path)
-
-
-def _split(spec: str, kinds: tuple[str, ...], what: str) -> tuple[str, str | None]:
-    kind, _, arg = spec.partition(":")
-    if kind not in kinds:
-        raise ValueError(f"--{what} {spec!r}: expected {CAMERAS if what == 'camera' else ROBOTS}")
-    return kind, (arg or None)
-
-
-def open_camera(spec: str, args: Any, cell_cfg: dict[str, Any], sim_cell: Any = None) -> Any:
-    kind, arg = _split(spec, ("realsense", "replay", "sim"), "camera")
-    if kind == "replay":
-        if not arg:
-            raise ValueError("--camera replay:DIR needs the folder")
-        from egagrasp.hardware.replay import ReplayCamera
-
-        return ReplayCamera(arg, loop=True)
-    if kind == "sim":
-        from egagrasp.hardware.simulated import SimulatedCamera
-
-        return SimulatedCamera(sim_cell)
-    from egagrasp.hardware.realsense import RealSenseCamera
-
-    try:
-        w, h = (int(v) for v in args.resolution.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"--resolution must be WxH, got {args.resolution!r}") from None
-    opts = {"width": w, "height": h, "fps": args.fps, **cell_cfg.get("realsense", {})}
-    return RealSenseCamera(serial=arg, **opts)
-
-
-def open_robot(spec: str, args: Any, cell_cfg: dict[str, Any], limits: Any,
-               sim_cell: Any = None) -> Any:
-    kind, arg = _split(spec, ("ur", "sim", "dry-run", "none"), "robot")
-    if kind == "none":
-        return None
-    if kind == "dry-run":
-        from egagrasp.hardware.robot import DryRunRobot
-
-        home = cell_cfg.get("loop", {}).get("home")
-        if home is not None:
-            from egagrasp.pipeline.loop import parse_pose
-
-            home = parse_pose(home, "loop.home")
-        return DryRunRobot(limits, home=home)
-    if kind == "sim":
-        from egagrasp.hardware.simulated import SimulatedRobot, sim_limits
-
-        return SimulatedRobot(sim_cell, limits if "safety" in cell_cfg else sim_limits())
-    if not arg:
-        raise ValueError("--robot ur:HOST needs the controller's address")
-    from egagrasp.hardware.ur import URRobot
-
-    opts = dict(cell_cfg.get("ur", {}))
-    if args.gripper:
-        opts["gripper"] = args.gripper
-    return URRobot(arg, limits, **opts)
 
 
 def _confirm(args: Any, limits: Any) -> None:
@@ -208,8 +137,9 @@ def run(args: Any) -> int:
     from egagrasp.hardware.calibration import load_calibration
     from egagrasp.hardware.replay import read_workspace_mask
     from egagrasp.hardware.robot import SafetyLimits
-    from egagrasp.pipeline.loop import GraspLoop, LoopConfig
-    from egagrasp.pipeline.planner import GraspPlanner
+    from egagrasp.pipeline.cell import LoopConfig
+    from egagrasp.pipeline.loop import GraspLoop
+    from egagrasp.plan import GraspPlanner
 
     if args.attempts < 1:
         raise ValueError(f"--attempts must be ≥ 1, got {args.attempts}")
@@ -259,7 +189,8 @@ def run(args: Any) -> int:
         T = calibration.T_base_camera() if calibration is not None and \
             calibration.mode == "eye_to_hand" else None
         planner = GraspPlanner(predictor, camera.intrinsics, T, top_k=args.top_k,
-                               approach=args.approach, workspace_mask=mask)
+                               approach=args.approach, workspace_mask=mask,
+                               require_object=not args.no_support_check)
         if robot_kind == "ur":
             _confirm(args, limits)
         robot = open_robot(args.robot, args, cell_cfg, limits, sim_cell)

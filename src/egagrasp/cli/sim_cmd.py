@@ -93,6 +93,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--renderer", choices=("auto", "tiny", "egl"), default="auto",
                    help="auto: TinyRenderer up to 320 px, EGL above (if it loads)")
     b.add_argument("--device", default="cpu", help="torch device of the network")
+    b.add_argument("--no-support-check", action="store_true",
+                   help="plan even where nothing stands above the fitted support (a depth "
+                        "camera barely sees glass: docs/model-card.md)")
     b.add_argument("--log", default=None,
                    help="JSONL trial rows (default SAVE_DIR/trials.jsonl when --save-dir)")
     b.add_argument("--save-dir", default=None, help="keep an image per trial, grasp drawn")
@@ -167,7 +170,8 @@ def _model_policy(args):
     if args.weights == DEFAULT_WEIGHTS and args.model:
         if args.backend != "torch":
             raise ValueError("an untrained --model runs on --backend torch only")
-        return ModelPolicy.from_files(None, args.model, device=args.device)
+        return ModelPolicy.from_files(None, args.model, device=args.device,
+                                      require_object=not args.no_support_check)
     try:
         net = open_model(args.weights, model=args.model, backend=args.backend,
                          **dict(args.model_option))
@@ -177,7 +181,8 @@ def _model_policy(args):
         raise CheckpointError(f"{exc}, or --policy oracle|random|analytic for a baseline") \
             from exc
     name = (getattr(net, "model_config", None) or {}).get("name", "model")
-    return ModelPolicy(Predictor(net, device=args.device), name=name)
+    return ModelPolicy(Predictor(net, device=args.device), name=name,
+                       require_object=not args.no_support_check)
 
 
 def _benchmark(args) -> int:

@@ -364,6 +364,9 @@ class SupportCheck:
     area_m2: float
     min_height_m: float = OBJECT_MIN_HEIGHT_M
     min_area_m2: float = OBJECT_MIN_AREA_M2
+    #: the area of the support the camera has no reading of (a hole of the depth image,
+    #: :func:`object_above_support`): glass and metal show as holes, not as height
+    unseen_m2: float = 0.0
 
     @property
     def message(self) -> str | None:
@@ -372,10 +375,12 @@ class SupportCheck:
             return None
         return (f"no object above the support: {1e4 * self.area_m2:.1f} cm² of the top-down "
                 f"view stands more than {100 * self.min_height_m:g} cm above the fitted "
-                f"support (need ≥ {1e4 * self.min_area_m2:g} cm²)")
+                f"support and {1e4 * self.unseen_m2:.1f} cm² has no depth reading (need "
+                f"≥ {1e4 * self.min_area_m2:g} cm² of either)")
 
     def to_dict(self) -> dict[str, Any]:
         return {"object": self.object, "area_cm2": round(1e4 * self.area_m2, 2),
+                "unseen_cm2": round(1e4 * self.unseen_m2, 2),
                 "min_height_m": self.min_height_m, "min_area_cm2": 1e4 * self.min_area_m2,
                 "message": self.message}
 
@@ -384,7 +389,8 @@ def object_above_support(height: np.ndarray, resolution: float,
                          allowed: np.ndarray | None = None,
                          min_height: float = OBJECT_MIN_HEIGHT_M,
                          min_area: float = OBJECT_MIN_AREA_M2,
-                         filter_m: float = OBJECT_FILTER_M) -> SupportCheck:
+                         filter_m: float = OBJECT_FILTER_M,
+                         observed: np.ndarray | None = None) -> SupportCheck:
     """Does anything stand on the support? ``height``: H×W metres above the fitted support
     (a top-down view's height map, holes filled), ``resolution`` metres per pixel,
     ``allowed``: where the camera saw and grasps may be (None = everywhere).
@@ -402,4 +408,23 @@ def object_above_support(height: np.ndarray, resolution: float,
     if allowed is not None:
         above &= np.asarray(allowed, bool)
     area = float(above.sum()) * resolution * resolution
-    return SupportCheck(area >= min_area, area, float(min_height), float(min_area))
+    unseen_area = 0.0
+    if observed is not None:
+        # a hole of the depth image inside the seen region (``observed``: map pixels some
+        # depth reading landed on) counts as something too: a depth camera sees through
+        # glass and loses metal, so a transparent object rises a few mm at most where it
+        # has a reading and leaves a hole where it has none (measured: the issue-24 check
+        # alone refused 40 of 50 isolated glass objects in simulation).  A hole = unseen
+        # pixels enclosed by seen ones (not the map's margin beyond the view), inside the
+        # allowed region with its holes filled; gaps of a pixel or two between sparse
+        # samples go (a morphological opening keeps larger holes at their size); then the
+        # same majority filter.
+        obs = np.asarray(observed, bool)
+        inside = ndimage.binary_fill_holes(obs)
+        if allowed is not None:
+            inside &= ndimage.binary_fill_holes(np.asarray(allowed, bool))
+        unseen = ndimage.binary_opening(inside & ~obs, iterations=2)
+        share_u = ndimage.uniform_filter(unseen.astype(np.float32), size=n, mode="nearest")
+        unseen_area = float((share_u > 0.5).sum()) * resolution * resolution
+    found = area >= min_area or unseen_area >= min_area
+    return SupportCheck(found, area, float(min_height), float(min_area), unseen_area)

@@ -334,7 +334,7 @@ def compare(models: Sequence[str], template: TrainConfig, out: str | os.PathLike
         (rerun to continue).
     """
     from egagrasp import models as registry
-    from egagrasp.bench.report import describe_machine
+    from egagrasp.machine import describe_machine
 
     from .train import resolve_device
 

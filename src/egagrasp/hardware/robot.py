@@ -29,7 +29,7 @@ from egagrasp.errors import EgaGraspError
 from .poses import check_transform, make_transform, to_pose_vector
 
 __all__ = ["RANGES", "WORKSPACE_RANGE_M", "DryRunRobot", "GuardedRobot", "RobotError",
-           "SafetyError", "SafetyLimits", "loads_finite_json", "top_down"]
+           "SafetyError", "SafetyLimits", "check_number", "loads_finite_json", "top_down"]
 
 log = logging.getLogger("egagrasp.robot")
 
@@ -68,10 +68,13 @@ RANGES: dict[str, tuple[float, float, str, bool]] = {
 WORKSPACE_RANGE_M = (-2.0, 2.0)
 
 
-def _number(value: Any, name: str, low: float, high: float, unit: str,
-            open_low: bool = False) -> float:
+def check_number(value: Any, name: str, low: float, high: float, unit: str,
+                 open_low: bool = False) -> float:
     """``value`` as a float in [low, high] (``(low, high]`` with ``open_low``), or ValueError
-    naming ``name``: not a number (bools and strings are not), not finite, out of range."""
+    naming ``name``: not a number (bools and strings are not), not finite, out of range.
+
+    The range check of every robot and cell option (:class:`SafetyLimits`, the UR options,
+    :class:`egagrasp.pipeline.cell.LoopConfig`)."""
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name} must be a number ({unit}), got {value!r}")
     try:
@@ -84,6 +87,10 @@ def _number(value: Any, name: str, low: float, high: float, unit: str,
         raise ValueError(f"{name} must be a finite number in {bracket}{low:g}, {high:g}] "
                          f"{unit}, got {value!r}")
     return v
+
+
+#: the former private name (``hardware.ur`` still uses it)
+_number = check_number
 
 
 class _NonFinite:
@@ -186,7 +193,7 @@ class SafetyLimits:
             v = getattr(self, name)
             if isinstance(v, (str, bytes)) or not hasattr(v, "__len__") or len(v) != 3:
                 raise ValueError(f"{name} must be [x, y, z] (m), got {v!r}")
-            box = tuple(_number(x, f"{name}[{i}]", *WORKSPACE_RANGE_M, "m")
+            box = tuple(check_number(x, f"{name}[{i}]", *WORKSPACE_RANGE_M, "m")
                         for i, x in enumerate(v))
             object.__setattr__(self, name, box)
         lo, hi = np.asarray(self.workspace_min), np.asarray(self.workspace_max)
@@ -194,7 +201,7 @@ class SafetyLimits:
             raise ValueError(f"workspace_min {lo.tolist()} must be below workspace_max "
                              f"{hi.tolist()} on every axis")
         for name, (low, high, unit, open_low) in RANGES.items():
-            value = _number(getattr(self, name), name, low, high, unit, open_low)
+            value = check_number(getattr(self, name), name, low, high, unit, open_low)
             object.__setattr__(self, name, value)
         if not self.min_width_m < self.max_width_m:
             raise ValueError(f"need min_width_m < max_width_m, got {self.min_width_m}, "

@@ -8,7 +8,7 @@ and its modules works without it; the classes that need it import it when they a
 >>> world = World()
 >>> scene = build_scene(world, plan_scene(0, seed=0, layout="clutter", split="test"))
 >>> frame = SimCamera().capture(world, scene.materials)
->>> grasp_px = AnalyticPolicy(SimCamera().table_depth())(frame).best   # (5,) pixels
+>>> grasp_px = AnalyticPolicy(SimCamera().table_depth())(frame).best.grasp   # (5,) pixels
 >>> result, pose = attempt_grasp(world, Gripper(world), grasp_px, frame.depth,
 ...                              frame.intrinsics, frame.T_world_camera)
 

@@ -1,11 +1,14 @@
 """Simulated pick-and-place benchmark: render → plan → pixel + depth → 3-D pose → execute.
 
 One trial per scene: scene ``i`` of the run seeded ``seed`` is built (objects of the chosen
-split, default the *test* objects), rendered with the materials' camera model, the policy
-ranks grasps on the image, the best one is turned into a pose with
+split, default the *test* objects), rendered with the materials' camera model, and planned by
+a :class:`egagrasp.plan.GraspPlanner` — the planner of ``egagrasp run`` (a network:
+:class:`~.policies.ModelPolicy`; or a baseline of :mod:`.policies`) — with the camera pose
+``T_world_camera`` as its calibration: ranked image grasps, each turned into a pose by
 :func:`egagrasp.camera.grasp_to_pose` from the *measured* depth (``depth='stereo'``, holes and
-all) and the camera pose ``T_world_camera``, and executed by the floating gripper
-(:func:`~.gripper.execute_grasp`).
+all; ``'perfect'``: the renderer's), grasps without depth dropped, and none at all where
+nothing stands on the support.  The best planned pose is executed by the floating gripper
+(:func:`~.gripper.execute_grasp`); no planned grasp is the trial's ``no_grasp``.
 
 Log first: each trial is one JSON row (appended and flushed before the next trial starts);
 :func:`summarize` computes every figure from the rows.
@@ -13,6 +16,7 @@ Log first: each trial is one JSON row (appended and flushed before the next tria
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -20,11 +24,11 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
-from egagrasp.grasp import geometry
 from egagrasp.grasp.metric import wilson_interval  # the one helper (train/evaluate use it too)
 
 from .gripper import REASONS
@@ -55,48 +59,45 @@ class BenchmarkConfig:
 
 def draw_grasp(rgb: np.ndarray, grasp, ok: bool | None = None, scale: int = 2) -> np.ndarray:
     """BGR image (``scale``× larger) with the grasp rectangle drawn (green = success,
-    red = failure, yellow = unknown); the opening edges are drawn thicker (the fingers)."""
+    red = failure, yellow = unknown) by :func:`egagrasp.viz.draw_grasps`."""
     img = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
     img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
     if grasp is None:
         return img
+    from egagrasp.viz import draw_grasps
+
     colour = (0, 200, 255) if ok is None else ((0, 200, 0) if ok else (0, 0, 230))
-    g = np.asarray(grasp, dtype=np.float64).copy()
-    g[:2] = (g[:2] + 0.5) * scale - 0.5
-    g[3:] *= scale
-    pts = geometry.to_polygons(g)[0]
-    poly = np.rint(pts).astype(np.int32)
-    cv2.polylines(img, [poly], True, colour, 1, cv2.LINE_AA)
-    for a, b in ((1, 2), (3, 0)):  # the jaw edges, where the fingers are
-        cv2.line(img, tuple(poly[a]), tuple(poly[b]), colour, 2, cv2.LINE_AA)
-    cv2.circle(img, tuple(np.rint(g[:2]).astype(int)), 2, colour, -1)
-    return img
+    return draw_grasps(img, np.asarray(grasp, dtype=np.float64)[None, :5], colour,
+                       linewidth=1.4, scale=scale)
 
 
-PolicyFactory = Callable[..., Callable]
+#: ``factory(world, gripper, camera, rng) -> planner`` (a :class:`~egagrasp.plan.GraspPlanner`)
+PolicyFactory = Callable[..., Any]
 
 
 def _baseline_factory(config: BenchmarkConfig) -> PolicyFactory:
     from .policies import make_policy
 
     def factory(world, gripper, camera, rng):
-        options = {"candidates": config.oracle_candidates, "approach": config.approach,
-                   "use": "depth" if config.depth == "stereo" else "perfect_depth"} \
-            if config.policy == "oracle" else {}
+        options = {"approach": config.approach}
+        if config.policy == "oracle":
+            options["candidates"] = config.oracle_candidates
         return make_policy(config.policy, world, gripper, camera, rng, **options)
 
     return factory
 
 
-def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
+def run_benchmark(config: BenchmarkConfig, policy: Any = None,
                   log: str | os.PathLike | None = None, save_dir: str | os.PathLike | None = None,
                   progress: bool | str = True) -> list[dict]:
     """Run ``config.trials`` trials; returns the trial rows (also appended to ``log``).
 
     ``progress``: show a progress bar (a string: the bar's label, default "sim benchmark P").
 
-    ``policy``: a planner ``frame -> Plan`` (e.g. :class:`~.policies.ModelPolicy`) used for
-    every trial; None = the baseline named ``config.policy``.
+    ``policy``: the planner of every trial — a :class:`egagrasp.plan.GraspPlanner` (e.g.
+    :class:`~.policies.ModelPolicy`, or the very planner ``egagrasp run`` builds), called as
+    ``policy.plan(frame, T_world_camera, approach=config.approach)``; None = the baseline
+    named ``config.policy``.
     """
     from .world import pybullet
 
@@ -104,7 +105,7 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
     from tqdm import tqdm
 
     from .camera import SimCamera, check_distance, default_intrinsics, default_pose, wants_egl
-    from .gripper import Gripper, attempt_grasp
+    from .gripper import Gripper, execute_grasp
     from .scenes import build_scene, plan_scene
     from .world import World
 
@@ -137,13 +138,15 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
             frame = camera.capture(world, scene.materials, plan.rng("camera"))
             t2 = time.perf_counter()
             planner = factory(world, gripper, camera, plan.rng("policy"))
-            result_plan = planner(frame)
+            # the planner sees the depth the trial is run with (and executes its pose)
+            seen = frame if config.depth == "stereo" else \
+                dataclasses.replace(frame, depth=frame.perfect_depth)
+            result_plan = planner.plan(seen, frame.T_world_camera, approach=config.approach)
             t3 = time.perf_counter()
-            depth = frame.depth if config.depth == "stereo" else frame.perfect_depth
-            grasp = result_plan.best
-            res, pose = attempt_grasp(world, gripper, grasp, depth, frame.intrinsics,
-                                      frame.T_world_camera, config.approach,
-                                      objects=scene.bodies)
+            best = result_plan.best
+            grasp = None if best is None else best.grasp
+            pose = None if best is None else best.pose
+            res = execute_grasp(world, gripper, pose, objects=scene.bodies)
             t4 = time.perf_counter()
             row = {
                 "trial": i, "seed": config.seed, "scene": plan.name, "policy": name,
@@ -151,7 +154,7 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
                 "materials": [scene.materials[b] for b in scene.bodies],
                 "depth": config.depth, "approach": config.approach,
                 "grasp": None if grasp is None else [float(v) for v in grasp],
-                "score": float(result_plan.scores[0]) if len(result_plan.scores) else None,
+                "score": None if best is None else float(best.score),
                 "pose": None if pose is None else {"p_world": pose.p_base.tolist(),
                                                    "yaw": pose.yaw, "width_m": pose.width_m},
                 "success": bool(res.success), "reason": res.reason, "picked": res.picked,
@@ -160,7 +163,10 @@ def run_benchmark(config: BenchmarkConfig, policy: Callable | None = None,
                 "ms_trial": 1000 * (t4 - t1), "sim_s": res.sim_time,
                 "plan_info": {k: v for k, v in result_plan.info.items()
                               if isinstance(v, (int, float, str, bool))},
+                "dropped": dict(Counter(d["reason"] for d in result_plan.dropped)),
             }
+            if best is None:
+                row["no_grasp_why"] = result_plan.why_empty()
             if log_f:
                 log_f.write(json.dumps(row) + "\n")
             rows.append(row)

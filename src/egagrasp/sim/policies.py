@@ -1,13 +1,22 @@
-"""Grasp planners: ``policy(frame) -> Plan`` (ranked image grasps), the same call for a
-network, the baselines and the oracle (VGN's one planner interface).
+"""The simulator's grasp planners: each is a :class:`egagrasp.plan.GraspPlanner` — the one
+planner ``egagrasp run``, ``serve`` and ``predict`` use — and returns its
+:class:`~egagrasp.plan.Plan` (ranked 3-D grasps, poses in the world frame), so the network
+and the baselines are planned, grounded in depth and refused the same way in the benchmark
+and on the (simulated) robot.  Only :meth:`~egagrasp.plan.GraspPlanner.propose` (where the
+ranked image grasps come from) differs:
 
-* :class:`ModelPolicy`: a grasp network through :class:`egagrasp.engine.predict.Predictor`.
+* :class:`ModelPolicy`: a grasp network through :class:`egagrasp.engine.predict.Predictor`
+  (the planner's own proposer; with its "no object above the support" check).
 * :class:`OraclePolicy`: privileged — samples candidates on the true mask and depth, simulates
-  each from the saved physics state exactly as the benchmark will execute it, and returns one
-  that succeeds (an upper bound for this gripper, camera and protocol).
+  each planned grasp from the saved physics state exactly as the benchmark will execute it,
+  and ranks one that succeeds first (an upper bound for this gripper, camera and protocol).
 * :class:`RandomPolicy`: a random pixel, angle and opening anywhere in the image.
 * :class:`AnalyticPolicy`: depth only, plus the calibrated table plane: the highest object
   above the table, grasped across its principal (minor) axis at its centroid.
+
+A simulated frame carries its exact camera pose (``frame.T_world_camera``): the policies use
+it as the hand-eye calibration unless one is given, and approach vertically by default.  The
+baselines do not run the support check (their figures stay those of their own rules).
 
 :func:`sample_candidates` is the candidate sampler shared by the oracle and dataset
 generation.
@@ -15,36 +24,23 @@ generation.
 
 from __future__ import annotations
 
+import dataclasses
 import time
-from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from egagrasp.grasp import geometry
+from egagrasp.plan import GraspPlanner, Plan, Proposal
 
-from .gripper import MAX_OPENING, PAD_WIDTH, Gripper, attempt_grasp
+from .gripper import MAX_OPENING, PAD_WIDTH, Gripper, execute_grasp
 from .world import World
 
 POLICIES = ("oracle", "random", "analytic")
 
 
-@dataclass
-class Plan:
-    """Ranked grasps of one frame: (K, 5) pixels (best first) and their scores."""
-
-    grasps: np.ndarray
-    scores: np.ndarray
-    ms: float = 0.0
-    info: dict = field(default_factory=dict)
-
-    @property
-    def best(self) -> np.ndarray | None:
-        return self.grasps[0] if len(self.grasps) else None
-
-
-def _empty(ms: float = 0.0, **info) -> Plan:
-    return Plan(np.zeros((0, 5)), np.zeros(0), ms, dict(info))
+def _none(**info) -> Proposal:
+    return Proposal(np.zeros((0, 5)), np.zeros(0), None, dict(info))
 
 
 def px_per_m(intrinsics, depth: float) -> float:
@@ -170,26 +166,41 @@ def sample_candidates(seg: np.ndarray, depth: np.ndarray, intrinsics, bodies, rn
 # ---------------------------------------------------------------------------- policies
 
 
-class RandomPolicy:
+class SimPolicy(GraspPlanner):
+    """A :class:`~egagrasp.plan.GraspPlanner` for simulated frames (module doc): the camera
+    pose defaults to the frame's ``T_world_camera``; approach vertical."""
+
+    def __init__(self, predictor=None, *, top_k: int = 1, approach: str = "vertical",
+                 require_object: bool = False, **options) -> None:
+        super().__init__(predictor, top_k=top_k, approach=approach,
+                         require_object=require_object, **options)
+
+    def plan(self, frame, T_base_camera=None, approach=None) -> Plan:
+        if T_base_camera is None and self.T_base_camera is None:
+            T_base_camera = getattr(frame, "T_world_camera", None)
+        return super().plan(frame, T_base_camera, approach)
+
+
+class RandomPolicy(SimPolicy):
     """A uniformly random pixel, angle and opening (0.02–0.14 m at the table's depth)."""
 
     name = "random"
 
-    def __init__(self, rng: np.random.Generator | None = None) -> None:
+    def __init__(self, rng: np.random.Generator | None = None, **options) -> None:
+        super().__init__(**options)
         self.rng = rng if rng is not None else np.random.default_rng(0)
 
-    def __call__(self, frame) -> Plan:
-        t0 = time.perf_counter()
-        k = frame.intrinsics
+    def propose(self, frame, intrinsics, mask) -> Proposal:
+        k = intrinsics
         z = float(np.nanmedian(frame.depth)) if np.isfinite(frame.depth).any() else 0.8
         ppm = px_per_m(k, z)
         g = np.array([self.rng.uniform(0, k.width - 1), self.rng.uniform(0, k.height - 1),
                       self.rng.uniform(-np.pi / 2, np.pi / 2),
                       self.rng.uniform(0.02, MAX_OPENING) * ppm, PAD_WIDTH * ppm])
-        return Plan(g[None], np.ones(1), 1000 * (time.perf_counter() - t0))
+        return Proposal(g[None], np.ones(1))
 
 
-class AnalyticPolicy:
+class AnalyticPolicy(SimPolicy):
     """Principal axis of the top object, from depth and the known table plane only.
 
     Foreground = pixels ≥ ``min_height`` closer than the table plane; the top object = the
@@ -201,20 +212,20 @@ class AnalyticPolicy:
     name = "analytic"
 
     def __init__(self, table_depth: np.ndarray, min_height: float = 0.01,
-                 slab: float = 0.03, margin_m: float = 0.005) -> None:
+                 slab: float = 0.03, margin_m: float = 0.005, **options) -> None:
+        super().__init__(**options)
         self.table_depth = np.asarray(table_depth, dtype=np.float32)
         self.min_height = float(min_height)
         self.slab = float(slab)
         self.margin_m = float(margin_m)
 
-    def __call__(self, frame) -> Plan:
-        t0 = time.perf_counter()
+    def propose(self, frame, intrinsics, mask) -> Proposal:
         d = np.asarray(frame.depth, dtype=np.float32)
         with np.errstate(invalid="ignore"):
             fg = np.isfinite(d) & (d < self.table_depth - self.min_height)
         fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
         if fg.sum() < 20:
-            return _empty(1000 * (time.perf_counter() - t0), why="no foreground")
+            return _none(why="no foreground")
         dz = np.where(fg, d, np.inf)
         r0, c0 = np.unravel_index(np.argmin(dz), d.shape)
         top = fg & (d < d[r0, c0] + self.slab)
@@ -232,7 +243,7 @@ class AnalyticPolicy:
         angle = float(geometry.wrap_angle(np.arctan2(-minor[1], minor[0])))
         proj = (pts - centre) @ minor
         z = float(np.median(d[region]))
-        ppm = px_per_m(frame.intrinsics, z)
+        ppm = px_per_m(intrinsics, z)
         extent = float(proj.max() - proj.min() + 1)
         # the whole silhouette below the top slab may be wider: use the foreground's chord
         # through the centre when it still fits the gripper (touching neighbours make it
@@ -244,74 +255,90 @@ class AnalyticPolicy:
             centre = centre + offset[0] * geometry.opening_axis(angle)
         opening = extent + 2 * self.margin_m * ppm
         g = np.array([centre[0], centre[1], angle, opening, PAD_WIDTH * ppm])
-        return Plan(g[None], np.ones(1), 1000 * (time.perf_counter() - t0))
+        return Proposal(g[None], np.ones(1))
 
 
-class OraclePolicy:
+class OraclePolicy(SimPolicy):
     """Privileged planner: a sampled candidate that succeeds when simulated (module doc).
 
-    Each candidate is executed from the current physics state exactly as the benchmark will
-    execute the returned grasp (same depth image, approach and protocol) and the state is
-    restored; the first success is returned (then the other candidates, unranked).
+    The candidates are planned like any other grasps (depth at the centre → pose); each
+    planned grasp is executed from the current physics state exactly as the benchmark will
+    execute the returned best one (:func:`~.gripper.execute_grasp` of its pose) and the state
+    is restored; the first success is ranked first (score 1), then the other candidates,
+    unranked (score 0).
     """
 
     name = "oracle"
 
     def __init__(self, world: World, gripper: Gripper, rng: np.random.Generator | None = None,
-                 candidates: int = 48, approach: str = "vertical", use: str = "depth") -> None:
+                 candidates: int = 48, approach: str = "vertical", **options) -> None:
+        super().__init__(top_k=max(int(candidates), 1), approach=approach, **options)
         self.world, self.gripper = world, gripper
         self.rng = rng if rng is not None else np.random.default_rng(0)
-        self.candidates = int(candidates)
-        self.approach = approach
-        self.use = use  # which frame depth the executor will use: depth | perfect_depth
+        self.n_candidates = int(candidates)
+        self._sampling: tuple = (None, approach)  # (T, approach) of the plan being made
 
-    def __call__(self, frame) -> Plan:
-        t0 = time.perf_counter()
+    def propose(self, frame, intrinsics, mask) -> Proposal:
+        T, approach = self._sampling
         bodies = frame.info.get("bodies", list(self.world.objects))
-        grasps, _ = sample_candidates(frame.seg, frame.perfect_depth, frame.intrinsics,
-                                      bodies, self.rng, self.candidates,
-                                      T_world_camera=frame.T_world_camera,
-                                      approach=self.approach)
-        depth = getattr(frame, self.use)
+        grasps, _ = sample_candidates(frame.seg, frame.perfect_depth, intrinsics,
+                                      bodies, self.rng, self.n_candidates,
+                                      T_world_camera=T, approach=approach)
+        if len(grasps) == 0:
+            return _none(tried=0, why="no candidate on the objects' masks")
+        return Proposal(grasps, np.zeros(len(grasps)))
+
+    def plan(self, frame, T_base_camera=None, approach=None) -> Plan:
+        t0 = time.perf_counter()
+        T = T_base_camera if T_base_camera is not None else (
+            self.T_base_camera if self.T_base_camera is not None
+            else getattr(frame, "T_world_camera", None))
+        use = approach or self.approach
+        if use == "auto":
+            use = "vertical" if T is not None else "camera"
+        self._sampling = (T, use)
+        plan = super().plan(frame, T, use)
+        if not plan.grasps:
+            return plan
         state = self.world.save_state()
-        found = -1
-        tried = 0
+        found, tried = -1, 0
         try:
-            for i, g in enumerate(grasps):
+            for i, g in enumerate(plan.grasps):
                 tried += 1
                 # every trial (and the caller's execution after us) starts from a restore:
                 # pybullet is deterministic from a restored state, not across a restore
                 self.world.restore_state(state)
-                res, _ = attempt_grasp(self.world, self.gripper, g, depth, frame.intrinsics,
-                                       frame.T_world_camera, self.approach)
-                if res.success:
+                if execute_grasp(self.world, self.gripper, g.pose).success:
                     found = i
                     break
         finally:
             self.world.restore_state(state)
             self.world.remove_state(state)
-        ms = 1000 * (time.perf_counter() - t0)
-        if len(grasps) == 0:
-            return _empty(ms, tried=0)
-        order = np.r_[found, np.delete(np.arange(len(grasps)), found)] if found >= 0 \
-            else np.arange(len(grasps))
-        scores = np.zeros(len(grasps))
-        if found >= 0:
-            scores[0] = 1.0
-        return Plan(grasps[order], scores, ms, {"tried": tried, "verified": found >= 0})
+        n = len(plan.grasps)
+        order = [found, *(i for i in range(n) if i != found)] if found >= 0 else range(n)
+        plan.grasps = [dataclasses.replace(plan.grasps[i], rank=r,
+                                           score=1.0 if r == 0 and found >= 0 else 0.0)
+                       for r, i in enumerate(order)]
+        plan.info.update(tried=tried, verified=found >= 0)
+        plan.ms = 1000 * (time.perf_counter() - t0)
+        return plan
 
 
-class ModelPolicy:
-    """A grasp network through :class:`egagrasp.engine.predict.Predictor`."""
+class ModelPolicy(SimPolicy):
+    """A grasp network through :class:`egagrasp.engine.predict.Predictor`: the planner of
+    ``egagrasp run`` (``top_k`` grasps of 3·``top_k`` candidates, the support check), with
+    the simulated camera's pose as its calibration."""
 
-    def __init__(self, predictor, top_k: int = 5, name: str = "model") -> None:
-        self.predictor = predictor
-        self.top_k = int(top_k)
+    def __init__(self, predictor, top_k: int = 5, name: str = "model",
+                 approach: str = "vertical", require_object: bool = True, **options) -> None:
+        super().__init__(predictor, top_k=top_k, approach=approach,
+                         require_object=require_object, **options)
         self.name = name
 
     @classmethod
     def from_files(cls, weights: str | None, model: str | None = None,
-                   device: str = "cpu", **kwargs) -> ModelPolicy:
+                   device: str = "cpu", require_object: bool = True,
+                   **kwargs) -> ModelPolicy:
         """``weights`` = an egagrasp checkpoint (``model`` optional) or a published state
         dict of ``model``; no weights = ``model`` freshly built (untrained: smoke tests)."""
         from egagrasp.engine.predict import Predictor, load_model
@@ -328,27 +355,18 @@ class ModelPolicy:
             if getattr(net, "preprocessing", None) is None:
                 net.preprocessing = Preprocessing()
         name = model or (getattr(net, "model_config", None) or {}).get("name", "model")
-        return cls(Predictor(net, device=device, **kwargs), name=name)
-
-    def __call__(self, frame) -> Plan:
-        t0 = time.perf_counter()
-        from egagrasp.engine.predict import camera_kwargs
-
-        pred = self.predictor.predict(frame.rgb, frame.depth, top_k=self.top_k,
-                                      **camera_kwargs(self.predictor, frame.intrinsics,
-                                                      collision_check=True))
-        ms = 1000 * (time.perf_counter() - t0)
-        return Plan(np.asarray(pred.grasps), np.asarray(pred.scores), ms,
-                    {"ms_network": pred.ms_network})
+        return cls(Predictor(net, device=device, **kwargs), name=name,
+                   require_object=require_object)
 
 
 def make_policy(name: str, world: World, gripper: Gripper, camera,
-                rng: np.random.Generator, **options):
-    """A baseline policy by name (``oracle`` | ``random`` | ``analytic``)."""
+                rng: np.random.Generator, **options) -> SimPolicy:
+    """A baseline policy by name (``oracle`` | ``random`` | ``analytic``); ``options`` go to
+    its constructor (the oracle's ``candidates``; every policy's ``approach``)."""
     if name == "oracle":
         return OraclePolicy(world, gripper, rng, **options)
     if name == "random":
-        return RandomPolicy(rng)
+        return RandomPolicy(rng, **options)
     if name == "analytic":
-        return AnalyticPolicy(camera.table_depth())
+        return AnalyticPolicy(camera.table_depth(), **options)
     raise ValueError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
