@@ -75,12 +75,88 @@ def _deproject_grid(depth: np.ndarray, k: CameraIntrinsics, stride: int = 1
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Valid pixels of a z-depth image (every ``stride``-th) → (points (N, 3), rows, cols)."""
     d = depth[::stride, ::stride]
-    rows, cols = np.nonzero(np.isfinite(d) & (d > 0))
+    with np.errstate(invalid="ignore"):
+        flat = np.flatnonzero((d > 0) & (d < np.inf))  # finite and positive, row-major
+    return _deproject_flat(d, flat, stride, k)
+
+
+def _deproject_flat(d: np.ndarray, flat: np.ndarray, stride: int, k: CameraIntrinsics
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels ``flat`` (row-major indices into the ``stride``-th sub-grid ``d``) → (points
+    (N, 3) float64, rows, cols of the full image): the same arithmetic as ever, so a point
+    deprojected here is bit-identical wherever it is deprojected."""
+    rows, cols = np.divmod(flat, d.shape[1])
     z = d[rows, cols].astype(np.float64)
     rows, cols = rows * stride, cols * stride
     x = (cols - k.cx) / k.fx * z
     y = (rows - k.cy) / k.fy * z
     return np.column_stack([x, y, z]), rows, cols
+
+
+def _z_grid(depth: np.ndarray, k: CameraIntrinsics, depth_is_range: bool, stride: int = 1
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``stride``-th sub-grid of a frame as (z-depth float32 m, valid mask): valid = a
+    reading inside 5 cm–10 m (as :func:`_valid_z`, without writing NaNs).  A range image is
+    converted on the sub-grid only, with :func:`range_to_z`'s arithmetic."""
+    d = depth[::stride, ::stride]
+    if depth_is_range:
+        u = ((np.arange(depth.shape[1]) - k.cx) / k.fx)[::stride]
+        v = ((np.arange(depth.shape[0]) - k.cy) / k.fy)[::stride]
+        norm = np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
+        d = (d.astype(np.float64) / norm).astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        return d, (d > 0.05) & (d < 10.0)
+
+
+def _median_valid(z: np.ndarray, valid: np.ndarray, n: int) -> float:
+    """``np.nanmedian`` of the valid readings (``n`` of them) without sorting them all: a
+    sample brackets the middle, only the readings inside the bracket are partitioned."""
+    lo_k, hi_k = (n - 1) // 2, n // 2
+    zf, vf = z.reshape(-1), valid.reshape(-1)
+    s = zf[::61][vf[::61]]
+    if n > 20000 and len(s) > 200:
+        m = len(s)
+        w = int(4 * np.sqrt(m)) + 8
+        ia, ib = max(0, lo_k * m // n - w), min(m - 1, hi_k * m // n + w)
+        s = np.partition(s, [ia, ib])
+        a, b = float(s[ia]), float(s[ib])
+        with np.errstate(invalid="ignore"):
+            below = n - (int(np.count_nonzero(zf >= a)) - int(np.count_nonzero(zf >= 10.0)))
+            if below <= lo_k:
+                mid = zf[(zf >= a) & (zf <= b)]
+                if below + len(mid) > hi_k:
+                    p = np.partition(mid, [lo_k - below, hi_k - below])
+                    return float(np.median(p[[lo_k - below, hi_k - below]]))
+    return float(np.median(zf[vf]))
+
+
+def _percentile_exact(v: np.ndarray, q: float) -> float:
+    """``np.percentile(v, q)`` (linear, 1-D float64) for a ``q`` near 0 or 100: only the
+    values beyond a threshold taken from a sample are partitioned; numpy's interpolation."""
+    n = len(v)
+    qq = np.true_divide(q, 100)
+    vi = (n - 1) * qq  # numpy's virtual index for method='linear'
+    prev = int(np.floor(vi))
+    if n < 2000 or not (0 <= vi < n - 1) or min(prev, n - 2 - prev) > n // 20:
+        return float(np.percentile(v, q))
+    top = prev > n // 2
+    r0 = n - 2 - prev if top else prev  # rank of the outer of the two values from its end
+    s = v[::16]
+    j = min(len(s) - 1, (r0 + 2) * len(s) // n * 2 + 8)
+    t = np.partition(s, len(s) - 1 - j if top else j)[len(s) - 1 - j if top else j]
+    cand = v[v >= t] if top else v[v <= t]
+    if len(cand) < r0 + 2:
+        return float(np.percentile(v, q))
+    if top:
+        i0 = len(cand) - 1 - (n - 1 - prev)
+        p = np.partition(cand, [i0, i0 + 1])
+    else:
+        i0 = prev
+        p = np.partition(cand, [i0, i0 + 1])
+    a, b = p[i0], p[i0 + 1]
+    gamma = vi - prev
+    diff = b - a
+    return float(b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma)
 
 
 @dataclass(frozen=True)
@@ -135,12 +211,27 @@ def fit_table(depth: np.ndarray, intrinsics: CameraIntrinsics, depth_is_range: b
     d = np.asarray(depth, dtype=np.float32)
     if d.ndim != 2:
         raise ValueError(f"depth must be H×W, got shape {d.shape}")
-    pts, _, _ = _deproject_grid(_valid_z(d, intrinsics, depth_is_range), intrinsics,
-                                max(1, int(stride)))
-    if len(pts) < 100:
-        raise ValueError(f"depth has only {len(pts)} valid pixels (every {stride}th): no "
+    s = max(1, int(stride))
+    zs, valid = _z_grid(d, intrinsics, depth_is_range, s)
+    flat = np.flatnonzero(valid)
+    if len(flat) < 100:
+        raise ValueError(f"depth has only {len(flat)} valid pixels (every {stride}th): no "
                          "table to fit")
-    return fit_plane(pts, bend=False)
+    return _fit_pixels(zs, flat, s, intrinsics, None, bend=False)
+
+
+def _fit_pixels(zs: np.ndarray, flat: np.ndarray, stride: int, k: CameraIntrinsics,
+                rng: np.random.Generator | None, bend: bool = True, sample: int = 4000
+                ) -> SupportPlane:
+    """:func:`fit_plane` of the points of sub-grid pixels ``flat`` (as
+    :func:`_deproject_flat`), deprojecting only the ``sample`` it draws: the same random
+    draws, so the same plane as fitting all the deprojected points."""
+    if len(flat) < 3:
+        raise ValueError("too few valid depth points to fit the support plane (need ≥ 3)")
+    rng = rng if rng is not None else np.random.default_rng(0)
+    pick = rng.choice(len(flat), size=min(sample, len(flat)), replace=False)
+    sub, _, _ = _deproject_flat(zs, flat[pick], stride, k)
+    return _fit_sample(sub, rng, bend=bend)
 
 
 def table_summary(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
@@ -186,6 +277,52 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator | None = None,
         raise ValueError("too few valid depth points to fit the support plane (need ≥ 3)")
     rng = rng if rng is not None else np.random.default_rng(0)
     sub = p[rng.choice(len(p), size=min(sample, len(p)), replace=False)]
+    return _fit_sample(sub, rng, iterations, threshold, bend)
+
+
+def _dot3(p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """``p @ n`` for (N, 3) points and one 3-vector, element-wise (no threaded BLAS call:
+    on a busy machine OpenBLAS's threads cost more than the product)."""
+    return p[:, 0] * n[0] + p[:, 1] * n[1] + p[:, 2] * n[2]
+
+
+def _quad_eval(c: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``_quad_terms(x, y) @ c`` element-wise."""
+    return c[0] + c[1] * x + c[2] * y + c[3] * x * x + c[4] * x * y + c[5] * y * y
+
+
+def _lstsq_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least squares of a tall (N, k) system through its k×k normal equations (k ≤ 6; the
+    terms are metres, well conditioned): LAPACK's gelsd on the tall matrix is threaded."""
+    ata = a.T @ a
+    atb = a.T @ b
+    return np.linalg.lstsq(ata, atb, rcond=None)[0]
+
+
+def _ransac_best(sub: np.ndarray, n: np.ndarray, off: np.ndarray, threshold: float,
+                 block: int = 128) -> int:
+    """``argmax((|sub @ n.T + off| < threshold).sum(axis=0))`` (the hypothesis with the most
+    inliers) in blocks of points: each block's product (homogeneous points × [n; off]) is
+    small enough for a single-threaded BLAS call and stays in cache."""
+    nb = -(-len(sub) // block)
+    s4 = np.full((nb * block, 4), np.nan)  # padding rows: NaN is never an inlier
+    s4[:len(sub), :3], s4[:len(sub), 3] = sub, 1.0
+    n4 = np.empty((4, len(n)))
+    n4[:3], n4[3] = n.T, off
+    d = np.empty((block, len(n)))
+    hit = np.empty((block, len(n)), bool)
+    acc = np.zeros((block, len(n)), np.int32)  # per-row tallies, summed once at the end
+    for s in range(0, nb * block, block):
+        np.matmul(s4[s:s + block], n4, out=d)
+        np.abs(d, out=d)
+        np.less(d, threshold, out=hit)
+        acc += hit
+    return int(np.argmax(acc.sum(axis=0)))
+
+
+def _fit_sample(sub: np.ndarray, rng: np.random.Generator, iterations: int = 256,
+                threshold: float = 0.015, bend: bool = True) -> SupportPlane:
+    """:func:`fit_plane` on its drawn sample ``sub`` (S, 3), ``rng`` after the draw."""
     idx = rng.integers(len(sub), size=(iterations, 3))
     a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
     n = np.cross(b - a, c - a)
@@ -198,33 +335,33 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator | None = None,
     flip = np.einsum("ij,ij->i", n, -a) < 0
     n[flip] *= -1
     off = -np.einsum("ij,ij->i", n, a)
-    dist = sub @ n.T + off  # (S, I) signed heights
-    count = (np.abs(dist) < threshold).sum(axis=0)
-    best = int(np.argmax(count))
-    inl = np.abs(sub @ n[best] + off[best]) < threshold
+    best = _ransac_best(sub, n, off, threshold)  # the hypothesis with the most inliers
+    inl = np.abs(_dot3(sub, n[best]) + off[best]) < threshold
     for _ in range(2):  # least-squares refits on the inliers
         q = sub[inl]
         centre = q.mean(axis=0)
-        _, _, vt = np.linalg.svd(q - centre, full_matrices=False)
-        normal = vt[2]
+        qc = q - centre
+        # the smallest principal axis (= the last right singular vector of q − centre)
+        _, vecs = np.linalg.eigh(qc.T @ qc)
+        normal = vecs[:, 0]
         if normal @ -centre < 0:
             normal = -normal
         offset = -float(normal @ centre)
-        inl = np.abs(sub @ normal + offset) < threshold
+        inl = np.abs(_dot3(sub, normal) + offset) < threshold
     curve = np.zeros(6)
     if bend and inl.sum() >= 50:
         ax = _plane_axes(normal)
-        x, y, h = sub @ ax[0], sub @ ax[1], sub @ normal + offset
+        x, y, h = _dot3(sub, ax[0]), _dot3(sub, ax[1]), _dot3(sub, normal) + offset
         near = np.abs(h) < 2.5 * threshold
         for tol in (2.5 * threshold, 1.5 * threshold, threshold):
             if near.sum() < 50:
                 break
-            curve, *_ = np.linalg.lstsq(_quad_terms(x[near], y[near]), h[near], rcond=None)
-            r = h - _quad_terms(x, y) @ curve
+            curve = _lstsq_small(_quad_terms(x[near], y[near]), h[near])
+            r = h - _quad_eval(curve, x, y)
             near = np.abs(r) < tol
         inl = near
         # a bend of more than a few cm over the view is not a table: keep it flat
-        span = np.abs(_quad_terms(x[near], y[near]) @ curve) if near.any() else np.zeros(1)
+        span = np.abs(_quad_eval(curve, x[near], y[near])) if near.any() else np.zeros(1)
         if np.percentile(span, 95) > 0.05:
             curve, inl = np.zeros(6), np.abs(h) < threshold
     return SupportPlane(normal.astype(np.float64), offset, float(inl.mean()),
@@ -464,10 +601,80 @@ def _nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill unknown pixels of ``values`` (H×W or H×W×C) from the nearest known pixel."""
     if known.all():
         return values
+    src = _nearest_source(known)
+    hh, ww = known.shape
+    return values.reshape(hh * ww, -1)[src].reshape(values.shape)
+
+
+def _nearest_source(known: np.ndarray) -> np.ndarray:
+    """For every pixel of an H×W map, the flat index of the nearest ``known`` pixel: scipy's
+    exact Euclidean feature transform (the one the fill always used, so the same choice
+    where several are equally near), asked for the indices only (no distances)."""
     from scipy import ndimage
 
-    _, (ri, ci) = ndimage.distance_transform_edt(~known, return_indices=True)
-    return values[ri, ci]
+    ri, ci = ndimage.distance_transform_edt(~known, return_distances=False,
+                                            return_indices=True)
+    return (ri * known.shape[1] + ci).reshape(-1)
+
+
+def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrinsics,
+                  plane: SupportPlane, axes: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The points of the ``stride``-th sub-grid ``zs`` where ``mask`` that lie on or above
+    the support (height above ``HEIGHT_RANGE[0]`` and below 1 m) → (x, y plane coordinates,
+    height, flat sub-grid index), row-major.  A point's coordinates are z · (a per-column
+    term + a per-row term), so the whole grid costs a few passes; float64 throughout (the
+    map cell of a point is a rounding of x, y)."""
+    hs, ws = zs.shape
+    cu = (np.arange(ws) * stride - k.cx) / k.fx  # x / z of each column
+    rv = (np.arange(hs) * stride - k.cy) / k.fy  # y / z of each row
+    z = zs.astype(np.float64)
+    # x = z·X, y = z·Y with X = a[c] + b[r], Y = e[c] + f[r]; the flat height z·N + offset
+    a, b = cu * axes[0, 0] + axes[0, 2], rv * axes[0, 1]
+    e, f = cu * axes[1, 0] + axes[1, 2], rv * axes[1, 1]
+    nc, nr = cu * axes[2, 0] + axes[2, 2], rv * axes[2, 1]
+    c0, c1, c2, c3, c4, c5 = plane.curve
+    # minus the bend c0 + z(c1 X + c2 Y) + z²(c3 X² + c4 XY + c5 Y²): h = offset − c0 +
+    # z·(L − z·Q), L separable, Q = a row term + a column term + two rank-one products
+    lc, lr = nc - c1 * a - c2 * e, nr - c1 * b - c2 * f
+    with np.errstate(invalid="ignore", over="ignore"):
+        hg = np.add.outer(lr, lc)
+        if c3 or c4 or c5:
+            q = np.add.outer(c3 * b * b + c4 * b * f + c5 * f * f,
+                             c3 * a * a + c4 * a * e + c5 * e * e)
+            q += np.multiply.outer(2 * c3 * b + c4 * f, a)
+            q += np.multiply.outer(c4 * b + 2 * c5 * f, e)
+            q *= z
+            hg -= q
+        hg *= z
+        hg += plane.offset - c0
+        keep = mask & (hg > HEIGHT_RANGE[0]) & (hg < 1.0)
+        idx = np.flatnonzero(keep)
+        x = np.add.outer(b, a)
+        x *= z
+        y = np.add.outer(f, e)
+        y *= z
+    return x.reshape(-1)[idx], y.reshape(-1)[idx], hg.reshape(-1)[idx], idx
+
+
+def _diamond(radius: int) -> np.ndarray:
+    """The structuring element of ``radius`` iterations of scipy's default 4-connected cross:
+    the L1 ball (uint8)."""
+    r = np.arange(-radius, radius + 1)
+    return (np.abs(r[:, None]) + np.abs(r[None, :]) <= radius).astype(np.uint8)
+
+
+def _allowed_mask(observed: np.ndarray, gap: int) -> np.ndarray:
+    """``binary_dilation(binary_closing(observed, iterations=gap) | observed, iterations=2)``
+    (scipy, the cross element, zero border) as three OpenCV passes with the equivalent single
+    diamond element: identical, since ``k`` cross dilations are one L1-ball dilation."""
+    import cv2
+
+    o = np.ascontiguousarray(observed).view(np.uint8)
+    k = _diamond(gap)
+    closed = cv2.erode(cv2.dilate(o, k), k, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    closed |= o
+    return cv2.dilate(closed, _diamond(2)).view(bool)
 
 
 #: ``ground='local'``: the support under each pixel = this percentile of the heights within
@@ -493,6 +700,34 @@ def local_ground(height: np.ndarray, resolution: float, window: float = GROUND_W
                        interpolation=cv2.INTER_AREA)
     k = max(3, int(round(window / (f * resolution))) | 1)
     g = ndimage.percentile_filter(small, percentile, size=k, mode="nearest")
+    g = ndimage.uniform_filter(g, size=3, mode="nearest")
+    return cv2.resize(g, (ww, hh), interpolation=cv2.INTER_LINEAR)
+
+
+def _percentile_window(a: np.ndarray, percentile: float, size: int) -> np.ndarray:
+    """``scipy.ndimage.percentile_filter(a, percentile, size=size, mode="nearest")`` of a
+    small 2-D map: every window gathered at once (edge padding) and partitioned; scipy's
+    rank (``int(size² · percentile / 100)``), so the same values."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    rank = int(float(size * size) * percentile / 100.0)
+    p = np.pad(a, size // 2, mode="edge")
+    w = sliding_window_view(p, (size, size)).reshape(a.shape[0] * a.shape[1], size * size)
+    return np.partition(w, rank, axis=1)[:, rank].reshape(a.shape)
+
+
+def _local_ground_fast(height: np.ndarray, resolution: float) -> np.ndarray:
+    """:func:`local_ground` with its default window, percentile and cell, the percentile
+    filter done by :func:`_percentile_window` (scipy's rank filter is the slow part)."""
+    import cv2
+    from scipy import ndimage
+
+    hh, ww = height.shape
+    f = max(1, int(round(GROUND_CELL / resolution)))
+    small = cv2.resize(height.astype(np.float32), (max(1, ww // f), max(1, hh // f)),
+                       interpolation=cv2.INTER_AREA)
+    k = max(3, int(round(GROUND_WINDOW / (f * resolution))) | 1)
+    g = _percentile_window(small, GROUND_PERCENTILE, k)
     g = ndimage.uniform_filter(g, size=3, mode="nearest")
     return cv2.resize(g, (ww, hh), interpolation=cv2.INTER_LINEAR)
 
@@ -532,35 +767,35 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
         raise ValueError(f"resolution must be positive (metres per pixel), got {resolution}")
     if ground not in ("plane", "local"):
         raise ValueError(f"ground must be 'plane' or 'local', got {ground!r}")
-    z = _valid_z(d, intrinsics, depth_is_range)
-    n_valid = int(np.isfinite(z).sum())
+    z, valid = _z_grid(d, intrinsics, depth_is_range)
+    n_valid = int(np.count_nonzero(valid))
     if n_valid < 100:
         raise ValueError(f"depth has only {n_valid} valid pixels: cannot build the top-down "
                          "view (is the depth in metres, registered to this camera?)")
     # a source pixel's footprint on the table; sample about two points per map pixel
-    z_med = float(np.nanmedian(z))
+    z_med = _median_valid(z, valid, n_valid)
     footprint = z_med / max(intrinsics.fx, intrinsics.fy)
     stride = max(1, int(round(resolution / (1.5 * footprint))))
-    pts, rows, cols = _deproject_grid(z, intrinsics, stride)
+    zs, vs = z[::stride, ::stride], valid[::stride, ::stride]
     src_mask = workspace.source_mask(d.shape) if workspace is not None else None
+    ms = None if src_mask is None else src_mask[::stride, ::stride]
     if plane is None:
-        fit_pts = pts if src_mask is None else pts[src_mask[rows, cols]]
-        plane = fit_plane(fit_pts if len(fit_pts) >= 3 else pts, rng=rng)
+        flat = np.flatnonzero(vs)  # the points, in _deproject_grid's order
+        fit = flat if ms is None else flat[ms.reshape(-1)[flat]]
+        plane = _fit_pixels(zs, fit if len(fit) >= 3 else flat, stride, intrinsics, rng)
     axes = _plane_axes(plane.normal)
-    xy = pts @ axes[:2].T
-    h = pts @ axes[2] + plane.offset - plane.bend(xy[:, 0], xy[:, 1])
+    x, y, h, idx = _project_grid(zs, vs if ms is None else vs & ms, stride, intrinsics,
+                                 plane, axes)
     # the footprint: points on or above the plane (the floor beyond a table is left out)
-    keep = (h > HEIGHT_RANGE[0]) & (h < 1.0)
-    if src_mask is not None:
-        keep &= src_mask[rows, cols]
     if workspace is not None and workspace.box_m is not None:
         x0, y0, x1, y1 = workspace.box_m
-        keep &= (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
-    if keep.sum() < 100:
+        inbox = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        x, y, h, idx = x[inbox], y[inbox], h[inbox], idx[inbox]
+    if len(h) < 100:
         raise ValueError("fewer than 100 depth points lie on or above the support plane in "
                          "the workspace: nothing to search")
-    lo = np.percentile(xy[keep], 0.2, axis=0)
-    hi = np.percentile(xy[keep], 99.8, axis=0)
+    lo = np.array([_percentile_exact(x, 0.2), _percentile_exact(y, 0.2)])
+    hi = np.array([_percentile_exact(x, 99.8), _percentile_exact(y, 99.8)])
     span = (hi - lo) / resolution
     if span.max() > MAX_SIDE - 2 * margin:  # trim to MAX_SIDE around the centre
         c = (lo + hi) / 2
@@ -571,37 +806,45 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
     height = int(np.ceil((hi[1] - lo[1]) / resolution)) + 2 * margin + 1
     view = TopDownView(intrinsics, plane, float(resolution), axes, origin, (height, width))
 
-    u = np.rint((xy[:, 0] - origin[0]) / resolution).astype(np.int64)
-    v = np.rint((xy[:, 1] - origin[1]) / resolution).astype(np.int64)
-    inside = keep & (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    u, v, hk = u[inside], v[inside], np.clip(h[inside], *HEIGHT_RANGE)
-    cell = v * width + u
-    # the highest point per cell wins (what a camera straight above sees)
-    order = np.lexsort((hk, cell))
-    cs = cell[order]
-    last = np.ones(len(cs), bool)
-    last[:-1] = cs[1:] != cs[:-1]
-    sel = order[last]
-    hmap = np.zeros(height * width, np.float32)
-    hmap[cell[sel]] = hk[sel]
-    observed = np.zeros(height * width, bool)
-    observed[cell[sel]] = True
-    observed = observed.reshape(height, width)
-    view.height = _nearest_fill(hmap.reshape(height, width), observed).astype(np.float32)
+    x -= origin[0]  # in place: u = rint((x − origin) / resolution), as ever
+    x /= resolution
+    y -= origin[1]
+    y /= resolution
+    u = np.rint(x, out=x).astype(np.int64)
+    v = np.rint(y, out=y).astype(np.int64)
+    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+    if inside.all():
+        hk, cell = np.clip(h, *HEIGHT_RANGE), v * width + u
+    else:
+        hk = np.clip(h[inside], *HEIGHT_RANGE)
+        cell = v[inside] * width + u[inside]
+    # the highest point per cell wins (what a camera straight above sees); float32 rounding
+    # is monotonic, so the float32 maximum is the rounded float64 maximum
+    hmap = np.full(height * width, -np.inf, np.float32)
+    np.maximum.at(hmap, cell, hk.astype(np.float32))
+    observed = hmap > -np.inf
+    src = None if observed.all() else _nearest_source(observed.reshape(height, width))
+    view.height = (hmap if src is None else hmap[src]).reshape(height, width)
     if ground == "local":
-        view.ground = local_ground(view.height, resolution)
+        view.ground = _local_ground_fast(view.height, resolution)
         view.height = (view.height - view.ground).astype(np.float32)
     if rgb is not None:
+        # the colour of the winning point; equal heights: the last point, as a stable sort
+        top = np.full(height * width, -np.inf)
+        np.maximum.at(top, cell, hk)
+        win = np.flatnonzero(hk == top[cell])
+        pick = np.full(height * width, -1, np.int64)
+        np.maximum.at(pick, cell[win], win)
+        seen = np.flatnonzero(observed)
+        r, c = np.divmod(idx[inside][pick[seen]], zs.shape[1])
         cmap = np.zeros((height * width, 3), np.uint8)
-        cmap[cell[sel]] = rgb[rows[inside][sel], cols[inside][sel]]
-        view.rgb = _nearest_fill(cmap.reshape(height, width, 3), observed)
+        cmap[seen] = rgb[r * stride, c * stride]
+        view.rgb = (cmap if src is None else cmap[src]).reshape(height, width, 3)
+    observed = observed.reshape(height, width)
     view.observed = observed
     # allowed = near observed pixels (the camera saw there): dilate by the sampling gap
-    from scipy import ndimage
-
     gap = max(2, int(np.ceil(stride * footprint / resolution)) + 1)
-    view.allowed = ndimage.binary_closing(observed, iterations=gap) | observed
-    view.allowed = ndimage.binary_dilation(view.allowed, iterations=2)
+    view.allowed = _allowed_mask(observed, gap)
     return view
 
 

@@ -35,15 +35,24 @@ def _frames(samples: Path) -> list[tuple[str, Any, Any, Any, bool]]:
     return out
 
 
+def _median(xs: list[float]) -> float:
+    return round(statistics.median(xs), 1)
+
+
 def bench_camera(samples: str | Path, weights: str | None = None, repeats: int = 3,
                  model: Any = None) -> tuple[list[dict[str, Any]], str]:
     """Rows (one per frame) and the markdown section of ``egagrasp bench camera``
-    (``model``: the opened ``weights``, when the caller has it)."""
-    from egagrasp import models
+    (``model``: the opened ``weights``, when the caller has it).
+
+    Every figure is measured for the current view (:mod:`egagrasp.topdown`) and for the
+    frozen copy of the view before issue 26 (:mod:`egagrasp.bench.topdown_reference`) in the
+    same run, interleaved (the order alternating between repeats), so their ratio holds on a
+    busy machine too; the old predict is the same predictor with the old view patched in."""
+    from egagrasp import models, topdown
+    from egagrasp.bench import topdown_reference as old
     from egagrasp.bench.report import describe_machine
     from egagrasp.engine.predict import Predictor
     from egagrasp.models.hub import DEFAULT_WEIGHTS
-    from egagrasp.topdown import fit_table, topdown_view
 
     weights = weights or DEFAULT_WEIGHTS
     net = model if model is not None else models.open_model(weights, log=None)
@@ -51,41 +60,66 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
     if prep.view != "topdown":
         raise ValueError(f"{weights} is not a camera-aware (topdown) model")
     predictor = Predictor(net)
+    new_view = topdown.topdown_view
+    impls = {"old": (old.fit_table, old.topdown_view), "new": (topdown.fit_table, new_view)}
     rows = []
-    for label, rgb, depth, k, is_range in _frames(Path(samples)):
-        rgb_in = rgb if "rgb" in prep.channels else None
-        view = topdown_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
-        times_view, times_pred, times_table, parts = [], [], [], []
-        predictor.predict(rgb_in, depth, top_k=5, camera=k, depth_is_range=is_range)  # warm
-        for _ in range(max(1, repeats)):
-            t = time.perf_counter()
-            fit_table(depth, k, is_range)  # capture's set-up check (plane only, no view)
-            times_table.append(1000 * (time.perf_counter() - t))
-            t = time.perf_counter()
-            topdown_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
-            times_view.append(1000 * (time.perf_counter() - t))
-            p = predictor.predict(rgb_in, depth, top_k=5, camera=k, depth_is_range=is_range)
-            times_pred.append(p.ms_total)
-            parts.append((p.ms_preprocess, p.ms_network, p.ms_postprocess))
-        med = [statistics.median(x) for x in zip(*parts, strict=True)]
-        rows.append({"frame": label, "source": f"{k.width}×{k.height}",
-                     "view": f"{view.shape[1]}×{view.shape[0]}",
-                     "tilt_deg": round(view.plane.tilt_deg, 1),
-                     "distance_m": round(view.plane.distance, 3),
-                     "ms_table": round(statistics.median(times_table), 1),
-                     "ms_view": round(statistics.median(times_view), 1),
-                     "ms_predict": round(statistics.median(times_pred), 1),
-                     "ms_preprocess": round(med[0], 1), "ms_network": round(med[1], 1),
-                     "ms_postprocess": round(med[2], 1)})
+    try:
+        for label, rgb, depth, k, is_range in _frames(Path(samples)):
+            rgb_in = rgb if "rgb" in prep.channels else None
+            view = new_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
+            t: dict[str, list[float]] = {f"{w}_{v}": [] for w in ("table", "view", "predict")
+                                         for v in impls}
+            parts = []
+            for which in impls:  # warm both
+                topdown.topdown_view = impls[which][1]
+                predictor.predict(rgb_in, depth, top_k=5, camera=k, depth_is_range=is_range)
+            for i in range(max(1, repeats)):
+                for which in (("old", "new") if i % 2 == 0 else ("new", "old")):
+                    fit, build = impls[which]
+                    t0 = time.perf_counter()
+                    fit(depth, k, is_range)  # capture's set-up check (plane only, no view)
+                    t1 = time.perf_counter()
+                    build(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
+                    t2 = time.perf_counter()
+                    t[f"table_{which}"].append(1000 * (t1 - t0))
+                    t[f"view_{which}"].append(1000 * (t2 - t1))
+                    topdown.topdown_view = build
+                    p = predictor.predict(rgb_in, depth, top_k=5, camera=k,
+                                          depth_is_range=is_range)
+                    t[f"predict_{which}"].append(p.ms_total)
+                    if which == "new":
+                        parts.append((p.ms_preprocess, p.ms_network, p.ms_postprocess))
+                    topdown.topdown_view = new_view
+            med = [statistics.median(x) for x in zip(*parts, strict=True)]
+            row = {"frame": label, "source": f"{k.width}×{k.height}",
+                   "view": f"{view.shape[1]}×{view.shape[0]}",
+                   "tilt_deg": round(view.plane.tilt_deg, 1),
+                   "distance_m": round(view.plane.distance, 3)}
+            for key, xs in t.items():
+                row[f"ms_{key}"] = _median(xs)
+            for key in ("table", "view", "predict"):
+                row[f"ms_{key}"] = row[f"ms_{key}_new"]  # the current figures
+                row[f"ratio_{key}"] = round(statistics.median(t[f"{key}_new"])
+                                            / statistics.median(t[f"{key}_old"]), 3)
+            row.update({"ms_preprocess": round(med[0], 1), "ms_network": round(med[1], 1),
+                        "ms_postprocess": round(med[2], 1)})
+            rows.append(row)
+    finally:
+        topdown.topdown_view = new_view
     md = [f"Machine: {describe_machine()}.  Weights `{weights}` (PyTorch, optimized), median "
           f"of {repeats} runs after a warm-up; *view* = deproject + plane fit + splat + fill, "
           "*predict* = view + network on the whole view + grasps back to the frame; "
-          "*table check* = `capture`'s plane fit alone (`topdown.fit_table`).", "",
-          "| frame | source | view | table tilt / distance | table check (ms) | view (ms) | "
-          "predict (ms): prep + network + post |", "|---|---|---|---|---:|---:|---|"]
+          "*table check* = `capture`'s plane fit alone (`topdown.fit_table`).  *old* = the "
+          "view before issue 26 (`egagrasp.bench.topdown_reference`, kept as the reference), "
+          "*new* = `egagrasp.topdown`, measured in the same run, interleaved; new/old = the "
+          "ratio of the medians.", "",
+          "| frame | source | view | table tilt / distance | table check old → new (ms) | "
+          "view old → new (ms) | view new/old | predict old → new (ms) | new predict: "
+          "prep + network + post |", "|---|---|---|---|---:|---:|---:|---:|---|"]
     for r in rows:
         md.append(f"| {r['frame']} | {r['source']} | {r['view']} | {r['tilt_deg']}° / "
-                  f"{r['distance_m']} m | {r['ms_table']} | {r['ms_view']} | "
-                  f"**{r['ms_predict']}**: "
+                  f"{r['distance_m']} m | {r['ms_table_old']} → {r['ms_table_new']} | "
+                  f"{r['ms_view_old']} → **{r['ms_view_new']}** | {r['ratio_view']:.3f} | "
+                  f"{r['ms_predict_old']} → **{r['ms_predict_new']}** | "
                   f"{r['ms_preprocess']} + {r['ms_network']} + {r['ms_postprocess']} |")
     return rows, "\n".join(md)
