@@ -28,15 +28,20 @@ SIZE = (320, 180)  # a quarter of the camera's 1280×720
 VICTIM = "frame_000002"
 
 
+def _small_frame(tabletop_dir):
+    """The shared tabletop frame at a quarter size: (rgb, depth m, intrinsics)."""
+    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
+                                 tabletop_dir / "camera.json")
+    return (cv2.resize(rgb, SIZE, interpolation=cv2.INTER_AREA),
+            cv2.resize(depth, SIZE, interpolation=cv2.INTER_NEAREST),
+            CameraIntrinsics.from_dict(cam).resized(*SIZE))
+
+
 @pytest.fixture
 def frames(tabletop_dir, tmp_path):
     """Four labelled frames; depth as float TIFF in metres (the frame layout's
     ``<prefix>_depth.tiff``), so the camera file is first read by the camera-aware view."""
-    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
-                                 tabletop_dir / "camera.json")
-    rgb = cv2.resize(rgb, SIZE, interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(depth, SIZE, interpolation=cv2.INTER_NEAREST)
-    k = CameraIntrinsics.from_dict(cam).resized(*SIZE)
+    rgb, depth, k = _small_frame(tabletop_dir)
     out = tmp_path / "frames"
     for i in range(4):
         ff = write_frame(out, rgb, depth, k)
@@ -90,11 +95,7 @@ def test_a_bad_camera_file_of_a_png_depth_frame_is_skipped_when_the_folder_is_re
         tabletop_dir, tmp_path):
     """PNG depth (what write_frame and sim generate write) needs the frame's depth_scale
     when the folder is scanned: a damaged camera file drops that frame there, counted."""
-    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
-                                 tabletop_dir / "camera.json")
-    rgb = cv2.resize(rgb, SIZE, interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(depth, SIZE, interpolation=cv2.INTER_NEAREST)
-    k = CameraIntrinsics.from_dict(cam).resized(*SIZE)
+    rgb, depth, k = _small_frame(tabletop_dir)
     out = tmp_path / "frames"
     for i in range(4):
         ff = write_frame(out, rgb, depth, k)
