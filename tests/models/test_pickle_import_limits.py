@@ -325,9 +325,12 @@ def test_a_legacy_storage_cut_short_is_refused(tmp_path):
     save_released(build(RELEASED["cornell-ch16"]), src)
     data = src.read_bytes()
     at = _storage_headers(src)
-    src.write_bytes(data[: at + 8 + 100])  # the first storage's count, then 100 of its bytes
-    with pytest.raises(CheckpointError, match=r"is truncated: storage \d+ needs \d+ bytes, 100 "
-                       r"are left"):
+    # the first storage's count, then 100 bytes: inside the first storage or, when that one
+    # is smaller (torch orders storages by key, a memory address: it varies from run to
+    # run), inside a later one
+    src.write_bytes(data[: at + 8 + 100])
+    with pytest.raises(CheckpointError, match=r"epoch_30_iou_0\.97 is truncated(: storage "
+                       r"\d+ needs \d+ bytes, \d+ are left| \(storage \d+ is missing\))"):
         read_pickled_model(src)
 
 
