@@ -154,3 +154,103 @@ def test_bench_finetune_trains_on_exactly_n_frames(tmp_path, tabletop_dir):
     assert "| 3 | 2 |" in md
     with pytest.raises(Exception, match="4 labelled frame"):
         bench_finetune(tmp_path / "frames", frames=5, epochs=1)
+
+
+def test_few_shot_defaults_cut_half_the_crops_anywhere_and_keep_the_models_preprocessing(
+        cornell_root, tmp_path):
+    """Issue 23: a fine-tune's crops are cut anywhere in the view half the time (the CLI's
+    default, ``--crop-anywhere`` changes it); only that training-only key of ``extra`` is
+    taken from the options — the rest of the preprocessing stays the starting model's."""
+    import argparse
+
+    from egagrasp.cli.train_cmd import add_parser, config_from_args
+    from egagrasp.engine.finetune import FEW_SHOT_EXTRA
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    base = ["train", "--init", "ggcnn2-dr", "--dataset", "cornell", "--root",
+            str(cornell_root), "--out", str(tmp_path / "x")]
+    net = models.load("ggcnn2-dr")
+    cfg = config_from_args(parser.parse_args(base))
+    assert cfg.preprocessing["extra"] == {"crop_anywhere": FEW_SHOT_EXTRA["crop_anywhere"]}
+    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
+    assert prep.replace(extra={}) == net.preprocessing
+    cfg = config_from_args(parser.parse_args(base + ["--crop-anywhere", "0"]))
+    assert cfg.preprocessing["extra"] == {"crop_anywhere": 0.0}
+    # a preprocessing option that changes how the model runs is not taken from the options
+    cfg = init_config(TrainConfig(init="ggcnn2-dr", preprocessing={
+        "resolution": 0.005, "extra": {"crop_anywhere": 0.25, "unknown_key": 1}}))
+    assert cfg.preprocessing["resolution"] == net.preprocessing.resolution
+    assert cfg.preprocessing["extra"] == {"crop_anywhere": 0.25}
+    with pytest.raises(ConfigError, match="crop-anywhere"):
+        config_from_args(parser.parse_args(base + ["--crop-anywhere", "1.5"]))
+
+
+def test_learning_curve_folds_train_on_n_of_their_frames_and_score_their_own(
+        cornell_root, tmp_path):
+    """``--train-frames N``: each fold trains on N frames of its own training part (5 among
+    the 10 of a longer curve), its held-out frames unchanged; ``--score-train``: the report's
+    counts on each fold's training frames equal an independent evaluation of the starting
+    weights and of the fold's fine-tune on exactly those frames."""
+    from egagrasp.engine.finetune import _fold_datasets
+
+    cfg = init_config(_cfg(cornell_root, tmp_path / "cv"))
+    report = cross_validate(cfg, 2, log=lambda *_: None, train_frames=3, score_train=True)
+    net = models.load("ggcnn2-dr")
+    ds = open_dataset("cornell", cornell_root, prep=net.preprocessing, cache=False)
+    for f in report["folds"]:
+        train_part, _, test = split_indices(cfg.replace(folds=2, fold=f["fold"]), ds)
+        assert f["images"] == [int(i) for i in test]
+        assert len(f["train_images"]) == 3 and set(f["train_images"]) <= set(train_part)
+        assert f["own"]["images"] == f["train_images"]
+        tuned = models.load(Path(f["run"]) / "best.pt")
+        assert f["own"]["after"] == evaluate(tuned, ds, f["train_images"]).correct
+        assert f["own"]["before"] == evaluate(net, ds, f["train_images"]).correct
+        # the fold's run trained on its three frames only
+        assert "3 train / 0 val / 0 test images" in (Path(f["run"]) / "log.txt").read_text()
+    assert report["train_frames"] == 3 and report["own"]["total"] == 6
+    assert "each fold trained on 3 frame(s)" in summary_lines(report)[0]
+    assert any("own training frames" in line for line in summary_lines(report))
+    # nested: the 2 frames of a shorter curve are among the 3
+    small = _fold_datasets(cfg, 0, 2, 2)[2]
+    assert set(small) <= set(report["folds"][0]["train_images"])
+
+
+def test_the_few_shot_learning_rate_follows_the_frames_a_fine_tune_trains_on(
+        cornell_root, tabletop_dir, tmp_path):
+    """lr 1e-4 below 20 training frames (1e-3 lost held-out objects there), 1e-3 from 20 on
+    — counted after the split (the ten Cornell samples with the CLI's 10 folds train on 9);
+    a given --lr is kept; each cross-validation fold takes the rate of its own frames."""
+    import argparse
+
+    from egagrasp.camera import CameraIntrinsics
+    from egagrasp.cli.train_cmd import add_parser, config_from_args
+    from egagrasp.data.frames import write_frame
+    from egagrasp.engine.finetune import FEW_SHOT_SMALL_FRAMES, few_shot_lr
+    from egagrasp.engine.predict import read_frame
+
+    assert FEW_SHOT_SMALL_FRAMES == 20
+    assert (few_shot_lr(19), few_shot_lr(20), few_shot_lr(45)) == (1e-4, 1e-3, 1e-3)
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+
+    def cfg_for(*a):
+        return config_from_args(parser.parse_args(["train", "--init", "ggcnn2-dr", *a,
+                                                   "--out", str(tmp_path / "r")]))
+
+    cornell = ["--dataset", "cornell", "--root", str(cornell_root)]
+    assert cfg_for(*cornell).lr == 1e-4  # 9 of 10 frames train
+    assert cfg_for(*cornell, "--lr", "0.003").lr == 0.003
+    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
+                                 tabletop_dir / "camera.json")
+    for _ in range(21):
+        write_frame(tmp_path / "frames", rgb, depth, CameraIntrinsics.from_dict(cam)
+                    ).write_grasps([[410.0, 300.0, 1.0, 100.0, 30.0]])
+    folder = ["--dataset", "folder", "--root", str(tmp_path / "frames")]
+    assert cfg_for(*folder, "--folds", "1").lr == 1e-3   # 21 frames
+    assert cfg_for(*folder).lr == 1e-4                   # 10 folds: 18 or 19 train
+    # the folds of a cross-validation: 2 × 5 frames of the Cornell samples
+    report = cross_validate(_cfg(cornell_root, tmp_path / "cv", lr=1e-3), 2,
+                            log=lambda *_: None, lr_by_frames=True)
+    assert [f["lr"] for f in report["folds"]] == [1e-4, 1e-4]
+    assert TrainConfig.load(tmp_path / "cv" / "fold_0" / "config.yaml").lr == 1e-4

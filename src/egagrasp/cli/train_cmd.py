@@ -53,14 +53,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="KEY=VALUE", help="model constructor option, e.g. base_channels=16")
     g.add_argument("--epochs", type=int)
     g.add_argument("--batch-size", type=int, help="global batch size (default 8)")
-    g.add_argument("--lr", type=float, help="learning rate (default 1e-4, Adam)")
+    g.add_argument("--lr", type=float,
+                   help="learning rate (default 1e-4, Adam; with --init 1e-3, or 1e-4 on "
+                        "fewer than 20 training frames)")
     g.add_argument("--scheduler", choices=("none", "cosine", "step"))
     g = p.add_argument_group("fine-tuning (docs/training.md: 10–50 frames of your own camera)")
     g.add_argument("--init", metavar="WEIGHTS",
                    help="start from these weights (a checkpoint or a packaged name such as "
                         "ggcnn2-dr) with their model, preprocessing and loss weights; "
-                        "options not given take the few-shot defaults (lr 1e-4, 30 epochs, "
-                        "cosine, augment, image-wise split, no validation split)")
+                        "options not given take the few-shot defaults (lr 1e-3, or 1e-4 "
+                        "on fewer than 20 training frames; 30 epochs, cosine, augment, "
+                        "half the crops anywhere in the view, image-wise split, no "
+                        "validation split)")
     g.add_argument("--freeze-encoder-epochs", type=int, metavar="N",
                    help="keep the encoder (the layers before the first upsampling) fixed for "
                         "the first N epochs")
@@ -70,6 +74,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "intervals; OUT/cv.json); needs --init")
     g.add_argument("--final", action="store_true",
                    help="with --cross-validate: then train on every frame (OUT/final/best.pt)")
+    g.add_argument("--train-frames", type=int, metavar="N",
+                   help="with --cross-validate: train each fold on N frames of its training "
+                        "part only (the same held-out frames; for learning curves)")
+    g.add_argument("--score-train", action="store_true",
+                   help="with --cross-validate: also score each fold's own training frames "
+                        "before and after (does the fine-tune learn what it was tuned on?)")
+    g.add_argument("--crop-anywhere", type=float, metavar="P",
+                   help="share of the training crops of a camera-aware model centred anywhere "
+                        "in the view instead of on a label (few-shot default "
+                        "0.5: the rest of a real frame, where the search also runs)")
     g = p.add_argument_group("run")
     g.add_argument("--out", help="run folder to create (checkpoints, logs)")
     g.add_argument("--config", help="YAML or TOML file of options (see docs/training.md)")
@@ -111,13 +125,19 @@ def config_from_args(args: argparse.Namespace):
         overrides["model_options"] = dict(args.model_option)
     if args.dataset_option:
         overrides["dataset_options"] = dict(args.dataset_option)
+    if getattr(args, "crop_anywhere", None) is not None:
+        if not 0.0 <= args.crop_anywhere <= 1.0:
+            raise ConfigError(f"--crop-anywhere must be in [0, 1], got {args.crop_anywhere}")
+        pre = dict(overrides.get("preprocessing") or base.get("preprocessing") or {})
+        pre["extra"] = {**(pre.get("extra") or {}), "crop_anywhere": args.crop_anywhere}
+        overrides["preprocessing"] = pre
     if args.resume:
         overrides["resume"] = args.resume
     elif "out" not in base and args.out is None:
         raise ConfigError("--out RUN_DIR is required (the folder for checkpoints and logs)")
     cfg = TrainConfig.from_dict(base, **overrides)
     if cfg.init is not None and not args.resume:
-        from egagrasp.engine.finetune import few_shot_config
+        from egagrasp.engine.finetune import few_shot_config, few_shot_lr, training_frames
         from egagrasp.engine.train import init_config
 
         given = set(base) | {k for k, v in overrides.items() if v is not None}
@@ -127,13 +147,18 @@ def config_from_args(args: argparse.Namespace):
         if wanted is not None and wanted != cfg.model:
             raise ConfigError(f"--init {cfg.init} is a {cfg.model}; it cannot fine-tune into "
                               f"a {wanted} (leave --model out)")
+        # the learning rate follows the number of frames the fine-tune trains on (each fold
+        # of a cross-validation its own: see _cross_validate)
+        args.lr_by_frames = "lr" not in given
+        if args.lr_by_frames and getattr(args, "cross_validate", None) is None:
+            cfg = cfg.replace(lr=few_shot_lr(training_frames(cfg)))
     return cfg
 
 
 def run(args: argparse.Namespace) -> int:
     from egagrasp.engine.train import train
 
-    if args.cross_validate is not None or args.final:
+    if args.cross_validate is not None or args.final or args.train_frames is not None:
         return _cross_validate(args)
     result = train(config_from_args(args))
     if result.rank != 0:  # under torchrun only rank 0 reports
@@ -167,14 +192,16 @@ def _cross_validate(args: argparse.Namespace) -> int:
     from egagrasp.engine.finetune import cross_validate, summary_lines
 
     if args.cross_validate is None:
-        raise ConfigError("--final goes with --cross-validate K")
+        raise ConfigError("--final and --train-frames go with --cross-validate K")
     if args.resume:
         raise ConfigError("rerun the same --cross-validate command to resume it (finished "
                           "folds are kept, an interrupted one continues)")
     cfg = config_from_args(args)
     if cfg.init is None:
         raise ConfigError("--cross-validate evaluates a fine-tune: give --init WEIGHTS")
-    report = cross_validate(cfg, args.cross_validate, final=args.final)
+    report = cross_validate(cfg, args.cross_validate, final=args.final,
+                            train_frames=args.train_frames, score_train=args.score_train,
+                            lr_by_frames=getattr(args, "lr_by_frames", False))
     if report.get("interrupted"):
         print(f"stopped after {report['folds_done']} fold(s); rerun the same command to "
               "continue")

@@ -446,11 +446,17 @@ class ImageGraspDataset(GraspDataset):
             rng = rng if rng is not None else self._rng()
             cx, cy = centres[int(rng.integers(len(centres))), :2]
             anywhere = float(self.prep.extra.get("crop_anywhere", 0.0))
-            if anywhere > 0 and rng.random() < anywhere:
+            # (not for partial labels — a robot's attempts: far from the tried grasp nothing
+            # is known, such a crop would carry no loss)
+            if anywhere > 0 and not self.items[i].partial and rng.random() < anywhere:
                 # a crop anywhere in the view: the network searches whole views at run time,
                 # so it must also see walls, bins and the robot far from any label
+                # (the crop inside the view where it fits, so its edges and corners — where
+                # walls and robot parts stand — are seen as often as its middle)
                 hh, ww = a["depth"].shape
-                cx, cy = float(rng.uniform(0, ww - 1)), float(rng.uniform(0, hh - 1))
+                lo_x, lo_y = min((s - 1) / 2, (ww - 1) / 2), min((s - 1) / 2, (hh - 1) / 2)
+                cx = float(rng.uniform(lo_x, ww - 1 - lo_x))
+                cy = float(rng.uniform(lo_y, hh - 1 - lo_y))
             m = CropWindow(int(round(cx - (s - 1) / 2)), int(round(cy - (s - 1) / 2)), s,
                            s).matrix
             aug = view_affine(s, float(rng.uniform(-np.pi, np.pi)),
@@ -507,6 +513,20 @@ class ImageGraspDataset(GraspDataset):
             n = np.asarray(self.arrays(i).get("negatives", np.zeros((0, 5))), np.float64)
             return geometry.transform(n.reshape(-1, 5), matrix)
         return geometry.transform(it.negatives, matrix)
+
+    def subset(self, indices) -> ImageGraspDataset:
+        """The same dataset (preprocessing, augmentation, cache) restricted to the items
+        ``indices``, renumbered 0…n−1 in that order: e.g. a fold's training part cut down to
+        a few frames (``train --cross-validate K --train-frames N``)."""
+        import copy
+
+        out = copy.copy(self)
+        out.items = [self.items[int(i)] for i in indices]
+        out.item_ids = [it.item_id for it in out.items]
+        out.object_ids = [it.object_id for it in out.items]
+        out.extra_targets = any(it.negatives is not None or it.partial for it in out.items)
+        out._windows, out._gen, out._rng_key = {}, None, None
+        return out
 
     def __getitem__(self, i: int) -> dict:
         if not -len(self) <= int(i) < len(self):

@@ -21,21 +21,67 @@ from egagrasp.fileio import atomic_write_bytes
 
 from .config import ConfigError, TrainConfig
 
-__all__ = ["FEW_SHOT_DEFAULTS", "cross_validate", "few_shot_config"]
+__all__ = ["FEW_SHOT_DEFAULTS", "FEW_SHOT_EXTRA", "cross_validate", "few_shot_config",
+           "few_shot_lr", "training_frames"]
 
 #: what ``train --init`` changes when the options are not given (docs/training.md):
-#: a learning rate 10× below the default's training, augmentation on, an image-wise split
-#: and no validation split (too few frames: the last epoch is kept).  Chosen on simulated
-#: validation frames (docs/model-card.md): 1e-4 for 30 epochs beat 3e-4 for 60 with the
-#: encoder frozen for the first 10, on both sets; freezing stays an option
-FEW_SHOT_DEFAULTS: dict[str, Any] = {"lr": 1e-4, "augment": True, "freeze_encoder_epochs": 0,
+#: augmentation on, an image-wise split and no validation split (too few frames: the last
+#: epoch is kept), 30 epochs on a cosine schedule from lr 1e-3 (the packaged default's own
+#: training rate) — 1e-4 for fewer than :data:`FEW_SHOT_SMALL_FRAMES` training frames
+#: (:func:`few_shot_lr`).  Chosen on object-wise folds of 50 real Cornell frames (issue 23,
+#: docs/model-card.md): with half the crops anywhere in the view (:data:`FEW_SHOT_EXTRA`),
+#: on 38–42 frames per fold 1e-3 gained 19 → 30 of 50 held-out frames, 1e-4 (the earlier
+#: default, chosen on simulated validation frames) 19 → 21; on 5 and 10 frames 1e-3 lost
+#: (19 → 6, 19 → 12: it learns the few training objects and forgets the rest), 1e-4 was
+#: level (19 → 20 both).  Freezing the encoder stays an option
+FEW_SHOT_DEFAULTS: dict[str, Any] = {"lr": 1e-3, "augment": True, "freeze_encoder_epochs": 0,
                                      "val_fraction": 0.0, "epochs": 30, "scheduler": "cosine",
                                      "split": "iw"}
 
+#: a fine-tune on fewer training frames than this takes :data:`FEW_SHOT_SMALL_LR` (between
+#: the 10 frames measured to lose at 1e-3 and the 25 measured to gain)
+FEW_SHOT_SMALL_FRAMES = 20
+FEW_SHOT_SMALL_LR = 1e-4
+
+
+def few_shot_lr(frames: int) -> float:
+    """The few-shot default learning rate for a fine-tune on ``frames`` training frames."""
+    return FEW_SHOT_SMALL_LR if int(frames) < FEW_SHOT_SMALL_FRAMES \
+        else float(FEW_SHOT_DEFAULTS["lr"])
+
+
+def training_frames(cfg: TrainConfig) -> int:
+    """How many frames a run of ``cfg`` trains on (its split's training part; the
+    dataset's folder is scanned, no image decoded)."""
+    from egagrasp.data import open_dataset
+    from egagrasp.preprocessing import Preprocessing
+
+    from .train import split_indices
+
+    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
+    ds = open_dataset(cfg.dataset, cfg.root, prep=prep, cache=False,
+                      **dict(cfg.dataset_options))
+    return len(split_indices(cfg, ds)[0])
+
+#: the few-shot defaults of ``preprocessing.extra`` (training-only augmentation keys,
+#: :data:`egagrasp.engine.train.TRAINING_EXTRA`): ``crop_anywhere`` = the share of training
+#: crops centred anywhere in the view instead of on a label.  A camera-aware model searches
+#: the whole view, but crops around the labels never show a fine-tune the rest of a real
+#: frame (Cornell's view is 1.6 m wide with a 35 cm board at its far edge): without them the
+#: fine-tune's quality rises there, and its best grasps land on the board (issue 23,
+#: docs/model-card.md)
+FEW_SHOT_EXTRA: dict[str, Any] = {"crop_anywhere": 0.5}
+
 
 def few_shot_config(cfg: TrainConfig, given: set[str]) -> TrainConfig:
-    """``cfg`` with :data:`FEW_SHOT_DEFAULTS` for every option not in ``given``."""
-    return cfg.replace(**{k: v for k, v in FEW_SHOT_DEFAULTS.items() if k not in given})
+    """``cfg`` with :data:`FEW_SHOT_DEFAULTS` for every option not in ``given`` and
+    :data:`FEW_SHOT_EXTRA` for every key of ``preprocessing.extra`` not set in ``cfg``."""
+    cfg = cfg.replace(**{k: v for k, v in FEW_SHOT_DEFAULTS.items() if k not in given})
+    extra = dict((cfg.preprocessing or {}).get("extra") or {})
+    missing = {k: v for k, v in FEW_SHOT_EXTRA.items() if k not in extra}
+    if missing:
+        cfg = cfg.replace(preprocessing={**cfg.preprocessing, "extra": {**extra, **missing}})
+    return cfg
 
 
 def _pooled(correct: int, total: int) -> dict[str, Any]:
@@ -68,35 +114,103 @@ def _scored(cfg: TrainConfig, weights: str, test_idx: list[int]) -> dict[str, An
             "views_outside": res.views_outside}
 
 
+def _fold_datasets(cfg: TrainConfig, fold: int, k: int, train_frames: int
+                   ) -> tuple[Any, Any, list[int], list[int]]:
+    """Fold ``fold``'s split of ``cfg``'s dataset with its training part cut to
+    ``train_frames`` items: (train set, its un-augmented twin, the training items' indices
+    in the whole dataset, the held-out indices).  The items kept are the first of a
+    permutation seeded by (split_seed, fold), so 5 frames are among the 10, the 10 among
+    the 25 (learning curves)."""
+    import numpy as np
+
+    from egagrasp.data import open_dataset
+    from egagrasp.preprocessing import Preprocessing
+
+    from .train import split_indices
+
+    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
+    opts = dict(cfg.dataset_options)
+    if cfg.cache_dir:
+        opts["cache_dir"] = cfg.cache_dir
+    full = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=cfg.augment_resolved, **opts)
+    plain = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
+    fc = cfg.replace(folds=int(k), fold=fold, val_fraction=0.0)
+    train_idx, _, test_idx = split_indices(fc, full)
+    if train_frames > len(train_idx):
+        raise ConfigError(f"train_frames {train_frames}: fold {fold} has only "
+                          f"{len(train_idx)} training frame(s)")
+    order = np.random.default_rng([cfg.split_seed, fold]).permutation(len(train_idx))
+    keep = sorted(int(train_idx[j]) for j in order[:train_frames])
+    return full.subset(keep), plain.subset(keep), keep, [int(i) for i in test_idx]
+
+
+def _training_part(cfg: TrainConfig, fold: int, k: int) -> list[int]:
+    """The indices fold ``fold`` of a ``k``-fold run of ``cfg`` trains on."""
+    from egagrasp.data import open_dataset
+    from egagrasp.preprocessing import Preprocessing
+
+    from .train import split_indices
+
+    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
+    opts = dict(cfg.dataset_options)
+    if cfg.cache_dir:
+        opts["cache_dir"] = cfg.cache_dir
+    ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
+    train_idx, val_idx, _ = split_indices(cfg.replace(folds=int(k), fold=fold), ds)
+    return [int(i) for i in train_idx]
+
+
 def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
-                   log: Any = print) -> dict[str, Any]:
+                   log: Any = print, train_frames: int | None = None,
+                   score_train: bool = False, lr_by_frames: bool = False) -> dict[str, Any]:
     """k-fold fine-tuning of ``cfg.init`` (module doc); resumable: finished folds are read
-    back, an interrupted one continues.  Returns the report (also ``OUT/cv.json``); with a
-    fold interrupted, ``{"interrupted": True, ...}``."""
+    back, an interrupted one continues.  ``train_frames`` = N trains each fold on N frames
+    of its training part only (the held-out frames stay the fold's: a learning curve).
+    ``score_train`` also scores each fold's own training frames before and after (``"own"``
+    in the report: does the fine-tune at least learn the frames it was tuned on?).
+    ``lr_by_frames``: each fold (and the final model) takes :func:`few_shot_lr` of the
+    number of frames it trains on (the CLI's default when ``--lr`` is not given).
+    Returns the report (also ``OUT/cv.json``); with a fold interrupted,
+    ``{"interrupted": True, ...}``."""
     from .train import init_config, train
 
     if cfg.init is None:
         raise ConfigError("cross-validation of a fine-tune needs init (the starting weights)")
     if not 2 <= int(k) <= 50:
         raise ConfigError(f"cross_validate: k must be 2..50 folds, got {k}")
+    if train_frames is not None and int(train_frames) < 1:
+        raise ConfigError(f"train_frames must be >= 1, got {train_frames}")
     cfg = init_config(cfg)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     folds: list[dict[str, Any]] = []
     for fold in range(int(k)):
         run = out / f"fold_{fold}"
-        fc = cfg.replace(folds=int(k), fold=fold, out=os.fspath(run),
-                         resume=os.fspath(run) if (run / "last.pt").is_file() else None)
+        resume = os.fspath(run) if (run / "last.pt").is_file() else None
         log(f"fold {fold + 1}/{k}: {run}")
-        res = train(fc)
+        if train_frames is None:
+            fc = cfg.replace(folds=int(k), fold=fold, out=os.fspath(run), resume=resume)
+            if lr_by_frames:
+                fc = fc.replace(lr=few_shot_lr(training_frames(fc)))
+            res = train(fc)
+        else:  # the fold's training frames cut down, every one of them trains
+            tr, plain, kept, test_idx = _fold_datasets(cfg, fold, int(k), int(train_frames))
+            fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(run),
+                             resume=resume)
+            if lr_by_frames:
+                fc = fc.replace(lr=few_shot_lr(len(kept)))
+            res = train(fc, dataset=tr, eval_dataset=plain)
         if res.interrupted:
             return {"interrupted": True, "folds_done": fold, "out": os.fspath(out)}
-        results = json.loads((run / "results.json").read_text())
-        test = results.get("test") or {}
-        test_idx = [int(i) for i in test.get("images", [])]
+        if train_frames is None:
+            results = json.loads((run / "results.json").read_text())
+            test = results.get("test") or {}
+            test_idx = [int(i) for i in test.get("images", [])]
         before = _scored(cfg, cfg.init, test_idx)
         after = _scored(cfg, os.fspath(run / "best.pt"), test_idx)
-        row = {"fold": fold, "run": os.fspath(run), "images": test_idx,
+        if train_frames is not None:
+            test = {"correct": after["correct"], "total": after["total"]}
+        row = {"fold": fold, "run": os.fspath(run), "images": test_idx, "lr": fc.lr,
                "after": {"correct": int(test.get("correct", 0)),
                          "total": int(test.get("total", 0))},
                "before": {"correct": before["correct"], "total": before["total"]},
@@ -106,6 +220,18 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
                "lost": [i for i in test_idx
                         if before["hits"].get(i) and after["hits"].get(i) is False],
                "tilt_deg": before["tilt_deg"], "views_outside": before["views_outside"]}
+        if train_frames is not None:
+            row["train_images"] = kept
+        if score_train:
+            own = kept if train_frames is not None else _training_part(cfg, fold, int(k))
+            b_own = _scored(cfg, cfg.init, own)
+            a_own = _scored(cfg, os.fspath(run / "best.pt"), own)
+            row["own"] = {"images": own, "before": b_own["correct"], "after": a_own["correct"],
+                          "total": a_own["total"],
+                          "gained": [i for i in own if a_own["hits"].get(i)
+                                     and b_own["hits"].get(i) is False],
+                          "lost": [i for i in own if b_own["hits"].get(i)
+                                   and a_own["hits"].get(i) is False]}
         folds.append(row)
         log(f"fold {fold + 1}/{k}: before {row['before']['correct']}/{row['before']['total']}, "
             f"after {row['after']['correct']}/{row['after']['total']}")
@@ -115,7 +241,8 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
     b_n = sum(f["before"]["total"] for f in folds)
     report: dict[str, Any] = {
         "init": cfg.init, "dataset": cfg.dataset, "root": cfg.root, "k": int(k),
-        "frames": a_n, "before": _pooled(b_c, b_n), "after": _pooled(a_c, a_n),
+        "frames": a_n, "train_frames": train_frames,
+        "before": _pooled(b_c, b_n), "after": _pooled(a_c, a_n),
         "gain_points": (100 * (a_c / a_n - b_c / b_n)) if a_n and b_n else None,
         "paired": _paired(folds),
         "folds": folds,
@@ -124,12 +251,24 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         "views_outside": sum(f["views_outside"] for f in folds),
         "config": {key: cfg.to_dict()[key] for key in (
             "epochs", "lr", "batch_size", "freeze_encoder_epochs", "augment", "scheduler",
-            "loss_negative", "seed")},
+            "loss_negative", "seed", "split")},
+        "extra": dict((cfg.preprocessing or {}).get("extra") or {}),
     }
+    if score_train:
+        from egagrasp.grasp.metric import mcnemar_exact
+
+        g = sum(len(f["own"]["gained"]) for f in folds)
+        lo = sum(len(f["own"]["lost"]) for f in folds)
+        report["own"] = {"before": sum(f["own"]["before"] for f in folds),
+                         "after": sum(f["own"]["after"] for f in folds),
+                         "total": sum(f["own"]["total"] for f in folds),
+                         "gained": g, "lost": lo, "p_mcnemar": mcnemar_exact(g, lo)}
     if final:
         fin = out / "final"
         fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(fin),
                          resume=os.fspath(fin) if (fin / "last.pt").is_file() else None)
+        if lr_by_frames:
+            fc = fc.replace(lr=few_shot_lr(training_frames(fc)))
         log(f"final model on all frames: {fin}")
         res = train(fc)
         if res.interrupted:
@@ -155,8 +294,9 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     from egagrasp.grasp.metric import accuracy_text
 
     b, a = report["before"], report["after"]
+    n = report.get("train_frames")
     lines = [f"{report['k']}-fold cross-validation over {report['frames']} held-out frame(s) "
-             f"of {report['root']}",
+             f"of {report['root']}" + (f", each fold trained on {n} frame(s)" if n else ""),
              f"  before fine-tuning ({report['init']}): {accuracy_text(b['correct'], b['total'])}",
              f"  after fine-tuning:  {accuracy_text(a['correct'], a['total'])}"]
     if report.get("gain_points") is not None:
@@ -164,6 +304,12 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
         lines.append(f"  gain {report['gain_points']:+.1f} points" + (
             "" if not pair else f"; paired over frames: {pair['gained']} gained, "
             f"{pair['lost']} lost (exact McNemar p = {pair['p_mcnemar']:.3g})"))
+    own = report.get("own")
+    if own:
+        lines.append(f"  on each fold's own training frames: before "
+                     f"{accuracy_text(own['before'], own['total'])}, after "
+                     f"{accuracy_text(own['after'], own['total'])}; {own['gained']} gained, "
+                     f"{own['lost']} lost (exact McNemar p = {own['p_mcnemar']:.3g})")
     if report.get("views_outside"):
         lines.append(f"  warning: {report['views_outside']} of {report['frames']} held-out "
                      f"frame(s) are seen from a camera tilted beyond the range "

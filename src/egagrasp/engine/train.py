@@ -632,18 +632,25 @@ class _Trainer:
         _seed_all(derive_seed(cfg.seed, "init"))
         model = models.build(cfg.model, in_channels=self.prep.in_channels, **cfg.model_options)
         _check_input_size(model, cfg.input_size)
+        #: the preprocessing the checkpoints record (the datasets use ``self.prep``)
+        self.model_prep = self.prep
         if cfg.init is not None:  # fine-tuning: start from those weights (resume overwrites)
             from egagrasp.models import checkpoint
             from egagrasp.models.hub import resolve
 
-            model.load_state_dict(checkpoint.read(resolve(cfg.init))["state_dict"])
+            start = checkpoint.read(resolve(cfg.init))
+            model.load_state_dict(start["state_dict"])
+            # the fine-tune runs exactly as the model it came from: the training-only keys
+            # its options added to ``extra`` (crops anywhere, …) stay in the run's config
+            self.model_prep = self.prep.replace(
+                extra=dict((start.get("preprocessing") or {}).get("extra") or {}))
         self.encoder = encoder_parameters(model) if cfg.freeze_encoder_epochs else []
         if cfg.freeze_encoder_epochs and not self.encoder:
             raise ConfigError(f"freeze_encoder_epochs: {cfg.model} has no encoder this can "
                               "find (no upsampling layer)")
         if cfg.freeze_encoder_epochs and ctx.enabled:
             raise ConfigError("freeze_encoder_epochs is not supported in distributed runs")
-        model.preprocessing = self.prep
+        model.preprocessing = self.model_prep
         model.to(self.device, memory_format=self.memory_format)
         if ctx.enabled and cfg.sync_bn and self.cuda:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
@@ -743,7 +750,7 @@ class _Trainer:
 
         if not self.ctx.is_main:
             return
-        ckpt = checkpoint_dict(self.model, self.prep, self._meta("last"))
+        ckpt = checkpoint_dict(self.model, self.model_prep, self._meta("last"))
         ckpt["training_state"] = {
             "format": STATE_FORMAT, "format_version": STATE_VERSION,
             "epoch": self.epoch, "step_in_epoch": self.step_in_epoch,
@@ -766,7 +773,8 @@ class _Trainer:
         from egagrasp.models.checkpoint import checkpoint_dict
 
         if self.ctx.is_main:
-            _save_keeping_previous(checkpoint_dict(self.model, self.prep, self._meta("best")),
+            _save_keeping_previous(checkpoint_dict(self.model, self.model_prep,
+                                                   self._meta("best")),
                                    self.run_dir / "best.pt")
 
     # one epoch ----------------------------------------------------------------------------------
@@ -1141,6 +1149,12 @@ def init_config(cfg: TrainConfig) -> TrainConfig:
     model = ck["model"]
     prep = dict(ck["preprocessing"])
     input_size, crop = int(prep.pop("input_size")), prep.pop("crop", "center")
+    # the training-only keys of ``extra`` (which crops are cut, colour augmentation) may be
+    # set for the fine-tune: they change what it trains on, never how the result runs
+    given = {k: v for k, v in ((cfg.preprocessing or {}).get("extra") or {}).items()
+             if k in TRAINING_EXTRA}
+    if given:
+        prep["extra"] = {**(prep.get("extra") or {}), **given}
     # the loss it was trained with, for the options left at their defaults: a model trained
     # with weighted positives collapses towards "no grasp anywhere" under the plain mean
     trained = (ck.get("meta") or {}).get("config") or {}
@@ -1153,6 +1167,10 @@ def init_config(cfg: TrainConfig) -> TrainConfig:
 
 #: loss options a fine-tune takes from its starting run's config unless they are set
 INHERITED_LOSS = ("loss_quality", "loss_angle", "loss_width", "loss_positive_weight")
+
+#: keys of ``preprocessing.extra`` that only the training augmentation reads
+#: (:meth:`egagrasp.data.common.ImageGraspDataset._view_topdown`): a fine-tune may set them
+TRAINING_EXTRA = ("crop_anywhere", "colour_dropout", "colour_jitter")
 
 
 def encoder_parameters(model: nn.Module) -> list[nn.Parameter]:
