@@ -9,7 +9,8 @@ import torch
 
 from egagrasp import models
 from egagrasp.errors import CheckpointError
-from egagrasp.models.checkpoint import load_state_dict, read
+from egagrasp.models.checkpoint import read
+from egagrasp.models.hub import load_state_dict
 from egagrasp.preprocessing import Preprocessing
 
 

@@ -10,7 +10,8 @@ import torch
 
 from egagrasp import models
 from egagrasp.errors import CheckpointError
-from egagrasp.models.checkpoint import open_weights, read
+from egagrasp.models.checkpoint import read
+from egagrasp.models.hub import open_weights
 
 TORCH_ADVICE = ("weights_only", "Weights only", "arbitrary code")
 

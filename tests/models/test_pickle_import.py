@@ -14,7 +14,8 @@ from model_helpers import build, randomize_batchnorm, save_authors_pickle
 
 from egagrasp import models
 from egagrasp.errors import CheckpointError
-from egagrasp.models.checkpoint import convert, open_weights, read
+from egagrasp.models.checkpoint import read
+from egagrasp.models.hub import convert, open_weights
 from egagrasp.models.pickle_import import RefusedPickle, read_pickled_model
 
 

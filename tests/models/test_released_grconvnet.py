@@ -25,7 +25,8 @@ from torch import nn
 
 from egagrasp import models
 from egagrasp.cli.main import main
-from egagrasp.models.checkpoint import open_weights, read
+from egagrasp.models.checkpoint import read
+from egagrasp.models.hub import open_weights
 from egagrasp.models.pickle_import import read_pickled_model
 
 _LEGACY_MAGIC = 0x1950A86A20F9469CFC6C  # torch/serialization.py MAGIC_NUMBER

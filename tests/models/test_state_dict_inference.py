@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from egagrasp import models
-from egagrasp.models.checkpoint import guess_architecture, infer_options, open_weights
+from egagrasp.models.hub import open_weights
+from egagrasp.models.state_dicts import guess_architecture, infer_options
 
 CHANNELS = {1: "d", 3: "rgb", 4: "drgb"}
 

@@ -42,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from egagrasp.models.checkpoint import convert, describe_options
+    from egagrasp.models.hub import convert
+    from egagrasp.models.state_dicts import describe_options
 
     net = convert(args.source, args.out, model=args.model, **dict(args.model_option))
     cfg = net.model_config

@@ -6,7 +6,9 @@
 
 The names below are loaded on first use (PEP 562 ``__getattr__``), so that importing a light
 submodule such as :mod:`egagrasp.models.hub` (the CLI's ``--weights`` defaults) does not load
-torch: ``egagrasp --help`` stays fast.
+torch: ``egagrasp --help`` stays fast.  For the same reason the architecture modules, which
+register themselves (``@register``), are imported at the registry's first look-up
+(:func:`_import_architectures`): the registry itself imports no model module.
 """
 
 from __future__ import annotations
@@ -14,10 +16,12 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from . import registry  # light: no torch
+
 #: public name → submodule defining it
 _EXPORTS = {
     "GraspMaps": "base", "GraspNet": "base",
-    "load": "checkpoint", "save": "checkpoint",
+    "load": "hub", "save": "checkpoint",
     "count_flops": "flops", "count_parameters": "flops",
     "DEFAULT_WEIGHTS": "hub", "open_model": "hub",
     "optimize_for_inference": "optimize",
@@ -30,11 +34,19 @@ __all__ = ["GraspMaps", "GraspNet", "available", "build", "describe", "register"
 
 if TYPE_CHECKING:  # for type checkers and IDEs; at run time see __getattr__
     from .base import GraspMaps, GraspNet
-    from .checkpoint import load, save
+    from .checkpoint import save
     from .flops import count_flops, count_parameters
-    from .hub import DEFAULT_WEIGHTS, open_model
+    from .hub import DEFAULT_WEIGHTS, load, open_model
     from .optimize import optimize_for_inference
     from .registry import available, build, describe, register
+
+
+def _import_architectures() -> None:
+    """Fill the registry: importing each architecture module runs its ``@register``."""
+    from . import baselines, eganet  # noqa: F401
+
+
+registry.fill_with(_import_architectures)
 
 
 def __getattr__(name: str) -> Any:

@@ -29,7 +29,9 @@ import torch
 from torch import nn
 
 from .base import GraspMaps, GraspNet
+from .baselines.grconvnet import REFERENCE_PREPROCESSING as GRCONVNET_PREPROCESSING
 from .layers import AttentionResBlock, ConvBNReLU, Down, Up
+from .pretrained import PublishedWeights, dim
 from .registry import register
 
 __all__ = ["EGANet", "HEADS"]
@@ -136,7 +138,20 @@ class EGANet(GraspNet):
         return GraspMaps(*(self.heads[h](self.dropout[h](f)) for h in HEADS))
 
 
-@register("eganet")
+def _infer_options(sd) -> dict:
+    """The width C is the stem's output count."""
+    c = dim(sd, "stem.conv.weight", 0)
+    return {"base_channels": c} if c else {}
+
+
+def _published(display: str) -> PublishedWeights:
+    # the paper publishes no code: a plain state dict of the family is read with the data
+    # pipeline of the GR-ConvNet code, the reference the paper compares with
+    return PublishedWeights(display, "stem.conv.weight", GRCONVNET_PREPROCESSING,
+                            infer=_infer_options)
+
+
+@register("eganet", published=_published("EGA-Net"))
 def eganet(in_channels: int = 4, base_channels: int = 32, attention: str | None = "eca",
            residual: bool = True, eca_kernel: int | None = None, se_reduction: int = 16,
            upsample: str = "bilinear", dropout: float = 0.1, stem_kernel: int = 9) -> EGANet:
@@ -146,7 +161,7 @@ def eganet(in_channels: int = 4, base_channels: int = 32, attention: str | None 
                   dropout=dropout, stem_kernel=stem_kernel)
 
 
-@register("eganet-nores")
+@register("eganet-nores", published=_published("EGA-Net-without-residual"))
 def eganet_nores(in_channels: int = 4, base_channels: int = 32, eca_kernel: int | None = None,
                  upsample: str = "bilinear", dropout: float = 0.1) -> EGANet:
     """Ablation 'EGA-Net without residual': ECA attention, no residual add."""
@@ -154,7 +169,7 @@ def eganet_nores(in_channels: int = 4, base_channels: int = 32, eca_kernel: int 
                   eca_kernel=eca_kernel, upsample=upsample, dropout=dropout)
 
 
-@register("se-unet")
+@register("se-unet", published=_published("SE-U-Net"))
 def se_unet(in_channels: int = 4, base_channels: int = 32, se_reduction: int = 16,
             upsample: str = "bilinear", dropout: float = 0.1) -> EGANet:
     """Ablation 'SE-U-Net': SE attention (r=16) in place of ECA, no residual add."""
@@ -162,7 +177,7 @@ def se_unet(in_channels: int = 4, base_channels: int = 32, se_reduction: int = 1
                   se_reduction=se_reduction, upsample=upsample, dropout=dropout)
 
 
-@register("unet")
+@register("unet", published=_published("U-Net"))
 def unet(in_channels: int = 4, base_channels: int = 32, upsample: str = "bilinear",
          dropout: float = 0.1) -> EGANet:
     """Ablation 'U-Net': the same network without attention and without residual add."""

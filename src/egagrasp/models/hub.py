@@ -4,17 +4,22 @@
 
 * a packaged name (``eganet-s-sim``; see :data:`PACKAGED`) → the checkpoint shipped in
   ``egagrasp/weights/``;
-* an egagrasp checkpoint file (``.pt``) → :func:`egagrasp.models.load`;
+* an egagrasp checkpoint file (``.pt``; the format: :mod:`egagrasp.models.checkpoint`) →
+  :func:`load`;
 * a plain published state dict + ``model=NAME`` → the reference architecture with its
-  authors' preprocessing (:func:`egagrasp.models.checkpoint.load_state_dict`); what the
-  tensors tell (input channels, GR-ConvNet width, GG-CNN2 layout) is inferred and said in one
-  line on stderr;
+  authors' preprocessing (:func:`load_state_dict`, :mod:`egagrasp.models.state_dicts`); what
+  the tensors tell (input channels, GR-ConvNet width, GG-CNN2 layout) is inferred and said in
+  one line on stderr;
 * a pickled whole model of GR-ConvNet's or GG-CNN's authors (``torch.save(model)``) → its
   weights, read by a restricted unpickler that runs nothing
-  (:mod:`egagrasp.models.pickle_import`); ``egagrasp convert`` turns it into a checkpoint;
+  (:mod:`egagrasp.models.pickle_import`); :func:`convert` (``egagrasp convert``) turns it,
+  or a plain state dict, into a checkpoint;
 * an ``.onnx`` file, or any of the above with ``backend="onnxruntime"`` → an
   :class:`~egagrasp.models.export.OnnxGraspModel` (a checkpoint is exported once into the
   cache folder).
+
+Importing this module loads no torch (the CLI's ``--weights`` defaults come from here): what
+reads files is imported inside the functions.
 """
 
 from __future__ import annotations
@@ -24,9 +29,12 @@ import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from egagrasp.errors import CheckpointError
+
+if TYPE_CHECKING:
+    from torch import nn
 
 #: packaged checkpoints: name → file in egagrasp/weights/
 PACKAGED: dict[str, str] = {"ggcnn2-dr": "ggcnn2_dr.pt", "eganet-s-dr": "eganet_s_dr.pt",
@@ -97,7 +105,7 @@ def loaded_note(net: Any) -> str | None:
     meta = getattr(net, "meta", None) or {}
     if not meta.get("published"):
         return None
-    from .checkpoint import describe_options
+    from .state_dicts import describe_options
 
     cfg = net.model_config
     inferred = meta.get("inferred") or {}
@@ -111,6 +119,76 @@ def loaded_note(net: Any) -> str | None:
     return f"egagrasp: {source}: {cfg['name']} state dict{said}"
 
 
+def load(spec: str | os.PathLike, map_location: Any = "cpu") -> nn.Module:
+    """Rebuild a model from a checkpoint file or a packaged name (``"eganet-s-sim"``).
+
+    The result is in eval mode and has ``.preprocessing`` and ``.meta``
+    (:func:`egagrasp.models.checkpoint.load`).
+    """
+    from .checkpoint import load as load_checkpoint
+
+    if str(spec) in PACKAGED:
+        spec = resolve(spec)
+    return load_checkpoint(spec, map_location)
+
+
+def open_weights(path: str | os.PathLike, model: str | None = None,
+                 in_channels: int | None = None, **options: Any) -> nn.Module:
+    """Any weights file → a model in eval mode with ``.preprocessing`` and ``.meta``.
+
+    An egagrasp checkpoint rebuilds itself (``model``/``options``, if given, must agree with
+    it); a plain state dict needs ``model`` (the other options are inferred from its tensors
+    where not given); a pickled whole model of a known class is read without running it.
+    """
+    from .checkpoint import from_checkpoint, is_checkpoint
+    from .state_dicts import from_published
+    from .weights_file import read_weights_file
+
+    path = Path(path)
+    content = read_weights_file(path)
+    if is_checkpoint(content):
+        return from_checkpoint(content, path, model, in_channels, **options)
+    return from_published(content, path, model, in_channels,
+                          "holds neither an egagrasp checkpoint nor a plain state dict",
+                          **options)
+
+
+def load_state_dict(path: str | os.PathLike, model: str, in_channels: int | None = None,
+                    **options: Any) -> nn.Module:
+    """Load a *published* plain state dict (GR-ConvNet, GG-CNN, GG-CNN2) into ``model``.
+
+    Only state dicts (``weights_only``) and the known pickled whole models (restricted
+    unpickler) are read.  Options not given are inferred from the tensors
+    (:func:`~egagrasp.models.state_dicts.infer_options`); the model gets the preprocessing
+    its authors trained with (REFERENCE.md §3) as ``.preprocessing``.
+    """
+    return open_weights(path, model, in_channels, **options)
+
+
+def convert(src: str | os.PathLike, out: str | os.PathLike, model: str | None = None,
+            in_channels: int | None = None, **options: Any) -> nn.Module:
+    """Write the weights of a pickled whole model or a plain state dict at ``src`` as an
+    egagrasp checkpoint ``out`` (self-describing: model, options, preprocessing); returns the
+    model.  Nothing in ``src`` is executed."""
+    from .checkpoint import is_checkpoint, save
+    from .state_dicts import from_published
+    from .weights_file import read_weights_file
+
+    src, out = Path(src), Path(out)
+    content = read_weights_file(src)
+    if is_checkpoint(content):
+        raise CheckpointError(f"{src} is already an egagrasp checkpoint: nothing to convert")
+    if out.exists() and out.resolve() == src.resolve():
+        raise CheckpointError(f"--out {out} is the file being converted; write to another file")
+    net = from_published(content, src, model, in_channels, "holds no model weights", **options)
+    meta = {"converted_from": src.name, "inferred": net.meta.get("inferred", {})}
+    if "pickled_class" in net.meta:
+        meta["pickled_class"] = net.meta["pickled_class"]
+    save(net, out, preprocessing=net.preprocessing, meta=meta)
+    net.meta = {**net.meta, **meta}
+    return net
+
+
 def open_model(spec: str | os.PathLike = DEFAULT_WEIGHTS, model: str | None = None,
                backend: str = "torch", log: Callable[[str], None] | None = _stderr,
                **options: Any):
@@ -121,8 +199,6 @@ def open_model(spec: str | os.PathLike = DEFAULT_WEIGHTS, model: str | None = No
     tensors do not already tell.  ``log`` receives one line on how a plain state dict or a
     pickled model was read (default: stderr; None: silent).
     """
-    from .checkpoint import open_weights
-
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     path = resolve(spec)

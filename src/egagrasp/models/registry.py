@@ -1,28 +1,41 @@
-"""Name → constructor registry (timm-style). Tests iterate over it."""
+"""Name → constructor registry (timm-style). Tests iterate over it.
+
+A leaf: it imports no model module.  Each architecture module registers itself with
+:func:`register`; the package :mod:`egagrasp.models` says, with :func:`fill_with`, how to import
+them all, and the first look-up (:func:`available`, :func:`build`, …) does it.  Importing this
+module loads no torch, so the package can install that hook and stay light.
+"""
 
 from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from torch import nn
+if TYPE_CHECKING:
+    from torch import nn
+
+    from .pretrained import PublishedWeights
 
 _REGISTRY: dict[str, Callable[..., nn.Module]] = {}
 _DESCRIPTIONS: dict[str, str] = {}
 _RECORDED: dict[str, tuple[str, ...]] = {}
 _LEGACY: dict[str, dict[str, Any]] = {}
+_PUBLISHED: dict[str, PublishedWeights] = {}
+#: imports every architecture module (set by the package); None once it has run
+_fill: Callable[[], None] | None = None
 
 
 def register(name: str, description: str = "", *, recorded: tuple[str, ...] = (),
-             legacy: dict[str, Any] | None = None
+             legacy: dict[str, Any] | None = None, published: PublishedWeights | None = None
              ) -> Callable[[Callable[..., nn.Module]], Callable]:
     """Decorator: ``@register("eganet")`` records a constructor ``fn(in_channels=4, **options)``.
 
     ``recorded``: options written into ``model_config`` even when left at their default, so a
     later change of that default never changes what a saved checkpoint rebuilds.  ``legacy``:
     the values those options take for a config saved before they existed (see
-    :func:`build_from_config`).
+    :func:`build_from_config`).  ``published``: what the architecture knows of the weights its
+    authors published (:class:`~egagrasp.models.pretrained.PublishedWeights`).
     """
 
     def deco(fn: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
@@ -32,9 +45,28 @@ def register(name: str, description: str = "", *, recorded: tuple[str, ...] = ()
         _DESCRIPTIONS[name] = description or (inspect.getdoc(fn) or "").split("\n")[0]
         _RECORDED[name] = tuple(recorded)
         _LEGACY[name] = dict(legacy or {})
+        if published is not None:
+            _PUBLISHED[name] = published
         return fn
 
     return deco
+
+
+def fill_with(loader: Callable[[], None]) -> None:
+    """``loader`` imports the architecture modules; it runs once, at the first look-up."""
+    global _fill
+    _fill = loader
+
+
+def _ensure_loaded() -> None:
+    global _fill
+    if _fill is not None:
+        loader, _fill = _fill, None
+        try:
+            loader()
+        except BaseException:
+            _fill = loader  # try again at the next look-up
+            raise
 
 
 def available() -> list[str]:
@@ -46,6 +78,13 @@ def available() -> list[str]:
 def describe(name: str) -> str:
     _ensure_loaded()
     return _DESCRIPTIONS[_check(name)]
+
+
+def published(name: str) -> PublishedWeights | None:
+    """What ``name``'s module says about its published weights; None when it says nothing
+    (or ``name`` is not registered)."""
+    _ensure_loaded()
+    return _PUBLISHED.get(name)
 
 
 def _check(name: str) -> str:
@@ -86,8 +125,3 @@ def build_from_config(config: dict[str, Any]) -> nn.Module:
     name = config["name"]
     options = {**_LEGACY.get(_check(name), {}), **(config.get("options") or {})}
     return build(name, in_channels=int(config["in_channels"]), **options)
-
-
-def _ensure_loaded() -> None:
-    # importing the modules runs their @register decorators
-    from . import baselines, eganet  # noqa: F401

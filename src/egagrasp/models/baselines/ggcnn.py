@@ -21,9 +21,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..base import GraspMaps, GraspNet
+from ..pretrained import PublishedWeights, dim
 from ..registry import register
 
-__all__ = ["GGCNN", "GGCNN2"]
+__all__ = ["GGCNN", "GGCNN2", "REFERENCE_PREPROCESSING"]
+
+#: the GG-CNN code's data pipeline (REFERENCE.md §3): widths normalised by 150, depth - mean
+#: clipped to ±1, depth only, crops centred on the ground truth
+REFERENCE_PREPROCESSING = {"input_size": 224, "crop": "gt", "channels": "d",
+                           "width_scale": 150.0}
 
 
 def _xavier_init(module: nn.Module) -> None:
@@ -140,15 +146,37 @@ class GGCNN2(GraspNet):
         return GraspMaps(*(head(x) for head in heads))
 
 
-@register("ggcnn")
+@register("ggcnn", published=PublishedWeights("GG-CNN", "conv1.weight",
+                                              REFERENCE_PREPROCESSING))
 def ggcnn(in_channels: int = 4) -> GGCNN:
     """GG-CNN (Morrison et al. 2018), dougsm/ggcnn layout."""
     return GGCNN(in_channels)
 
 
+def _infer_ggcnn2_options(sd) -> dict:
+    """The decoder layout from its key names (:data:`GGCNN2_UPSAMPLING`), and filter sizes /
+    the dilated convs' kernel where they are not the reference's."""
+    out = {}
+    if "features.14.weight" in sd and "features.16.weight" in sd:
+        out["upsample"] = "transpose"
+    elif "features.15.weight" in sd and "features.18.weight" in sd:
+        out["upsample"] = "bilinear"
+    sizes = (dim(sd, "features.0.weight", 0), dim(sd, "features.5.weight", 0),
+             dim(sd, "features.10.weight", 0), dim(sd, "pos_output.weight", 1))
+    if None not in sizes and sizes != (16, 16, 32, 16):
+        out["filter_sizes"] = list(sizes)
+    k = dim(sd, "features.10.weight", 3)
+    if k is not None and k != 5:
+        out["l3_k_size"] = k
+    return out
+
+
 # ``upsample`` is recorded in every checkpoint's config; configs saved before the option existed
-# were trained with the transposed-conv form, and rebuild with it
-@register("ggcnn2", recorded=("upsample",), legacy={"upsample": "transpose"})
+# were trained with the transposed-conv form, and rebuild with it.  Both layouts were published
+@register("ggcnn2", recorded=("upsample",), legacy={"upsample": "transpose"},
+          published=PublishedWeights("GG-CNN2", "features.0.weight", REFERENCE_PREPROCESSING,
+                                     infer=_infer_ggcnn2_options,
+                                     layouts=({"upsample": "transpose"},)))
 def ggcnn2(in_channels: int = 4, filter_sizes: Sequence[int] = (16, 16, 32, 16),
            l3_k_size: int = 5, dilations: Sequence[int] = (2, 4),
            upsample: str = "bilinear") -> GGCNN2:

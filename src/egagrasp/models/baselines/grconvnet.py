@@ -14,10 +14,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..base import GraspMaps, GraspNet
+from ..pretrained import PublishedWeights, dim
 from ..registry import register
 from ._heads import add_reference_heads, apply_reference_heads
 
-__all__ = ["GRConvNet", "ResidualBlock"]
+__all__ = ["GRConvNet", "ResidualBlock", "REFERENCE_PREPROCESSING"]
+
+#: the GR-ConvNet code's data pipeline (REFERENCE.md §3), which SE-ResUNet's code shares:
+#: widths normalised by output_size / 2, depth - mean clipped to ±1, rgb/255 - mean, depth
+#: first, crops centred on the ground truth
+REFERENCE_PREPROCESSING = {"input_size": 224, "crop": "gt", "channels": "drgb",
+                           "width_scale": 224 / 2}
 
 
 class ResidualBlock(nn.Module):
@@ -84,7 +91,25 @@ class GRConvNet(GraspNet):
         return apply_reference_heads(self, x)
 
 
-@register("grconvnet")
+def _infer_options(sd) -> dict:
+    """The width ``channels`` is the first conv's output count."""
+    channels = dim(sd, "conv1.weight", 0)
+    return {"channels": channels} if channels else {}
+
+
+def _options_from_pickle(attributes) -> dict:
+    """``GenerativeResnet`` keeps its dropout flag and (in its Dropout layers) probability."""
+    out = {}
+    if isinstance(attributes.get("dropout"), bool):
+        out["dropout"] = attributes["dropout"]
+    if isinstance(attributes.get("dropout_p"), float):
+        out["prob"] = attributes["dropout_p"]
+    return out
+
+
+@register("grconvnet", published=PublishedWeights(
+    "GR-ConvNet", "conv1.weight", REFERENCE_PREPROCESSING, infer=_infer_options,
+    from_pickle=_options_from_pickle))
 def grconvnet(in_channels: int = 4, channels: int = 32, dropout: bool = True,
               prob: float = 0.1) -> GRConvNet:
     """GR-ConvNet3 (Kumra et al. 2020), skumra/robotic-grasping layout."""

@@ -22,8 +22,10 @@ from torch import nn
 
 from ..base import GraspMaps, GraspNet
 from ..layers import SE
+from ..pretrained import PublishedWeights
 from ..registry import register
 from ._heads import add_reference_heads, apply_reference_heads
+from .grconvnet import REFERENCE_PREPROCESSING
 
 __all__ = ["SEResUNet", "SEBottleneck"]
 
@@ -141,7 +143,9 @@ class SEResUNet(GraspNet):
         return apply_reference_heads(self, d)
 
 
-@register("se-resunet")
+# the reference trains with GR-ConvNet's data pipeline; its width is fixed, nothing to infer
+@register("se-resunet", published=PublishedWeights("SE-ResUNet", "conv1.weight",
+                                                   REFERENCE_PREPROCESSING))
 def se_resunet(in_channels: int = 4, dropout: bool = True, prob: float = 0.1) -> SEResUNet:
     """SE-ResUNet (Yu et al. 2022), BIT-robot-group/SE-ResUNet layout."""
     return SEResUNet(in_channels, dropout, prob)
