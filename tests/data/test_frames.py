@@ -84,3 +84,53 @@ def test_folder_dataset_reads_a_frame_folder_with_its_depth_scale(tmp_path):
     ok = np.isfinite(depth) & (depth > 0) & (depth < 13)
     assert np.abs(raw.depth[ok] - depth[ok]).max() <= 0.0001 + 1e-6
     assert np.allclose(raw.grasps, g, atol=0.01)
+
+
+def test_read_frame_reads_a_written_frame_with_the_checks(tmp_path):
+    """``read_frame`` (the reader of predict, replay and capture) and ``FrameFiles.read`` give
+    the same frame from the same files: one depth reader (``io.read_depth_array``)."""
+    rgb, depth = _frame()
+    f = frames.write_frame(tmp_path, rgb, depth, K)
+    r, d, cam = frames.read_frame(f.rgb, f.depth, f.camera)
+    r2, d2, intr = f.read()
+    assert (r == rgb).all() and (r2 == rgb).all() and intr == K
+    assert cam["depth_scale"] == 0.001 and cam["fx"] == K.fx
+    np.testing.assert_array_equal(d, d2)
+    with pytest.raises(DatasetError, match="cannot read RGB image .*missing_RGB.png"):
+        frames.read_frame(tmp_path / "missing_RGB.png", f.depth)
+    with pytest.raises(DatasetError, match="integer depth must be 16-bit"):
+        cv2.imwrite(str(tmp_path / "x_depth.png"), np.full((48, 64), 200, np.uint8))
+        frames.read_frame(None, tmp_path / "x_depth.png")
+
+
+def test_integer_depth_without_a_depth_scale_is_millimetres_for_every_reader(tmp_path):
+    """DEFAULT_DEPTH_SCALE (0.001) wherever no camera file gives a depth_scale: a uint16 TIFF
+    of a frame folder reads as millimetres in ``FrameFiles.read`` as in ``read_frame``."""
+    import tifffile
+
+    units = np.full((48, 64), 600, np.uint16)
+    units[0, 0] = 0
+    tifffile.imwrite(tmp_path / "a_depth.tiff", units)
+    (tmp_path / "camera.json").write_text(json.dumps(K.to_dict()))  # no depth_scale
+    (ff,) = frames.find_frames(tmp_path)
+    _, d, _ = ff.read()
+    _, d2, _ = frames.read_frame(None, ff.depth, tmp_path / "camera.json")
+    assert d[1, 1] == pytest.approx(0.6) and np.isnan(d[0, 0])
+    np.testing.assert_array_equal(d, d2)
+
+
+def test_written_names_and_numbering():
+    for name in ("camera.json", "frame_000000_RGB.png", "frame_000012_depth.png",
+                 "frame_000003_depth.tiff", "frame_000003_depth.npy", "frame_000001_camera.json"):
+        assert frames.WRITTEN_NAME.match(name), name
+    for name in ("color.png", "frame_000000_grasps.txt", "x_RGB.png", "frame__RGB.png"):
+        assert not frames.WRITTEN_NAME.match(name), name
+    assert frames.frame_prefix(7) == "frame_000007"
+
+
+def test_next_index_after_the_highest_frame(tmp_path):
+    assert frames.next_index(tmp_path / "none") == 0
+    rgb, depth = _frame()
+    frames.write_frame(tmp_path, rgb, depth, K, prefix="frame_000004")
+    frames.write_frame(tmp_path, rgb, depth, K, prefix="other")
+    assert frames.next_index(tmp_path) == 5 and frames.next_prefix(tmp_path) == "frame_000005"

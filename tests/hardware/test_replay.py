@@ -1,7 +1,12 @@
-"""Replay of recorded frames (the shared real tabletop capture) and the recorder."""
+"""Replay of recorded frames (the shared real tabletop capture) and the recorder: frame
+folders (``egagrasp.data.frames``) and older ``color_NNNNNN.png`` recordings."""
 
 from __future__ import annotations
 
+import json
+import shutil
+
+import cv2
 import numpy as np
 import pytest
 
@@ -32,14 +37,57 @@ def test_tabletop_replay(tabletop_dir):
 def test_record_and_replay_round_trip(tmp_path, tabletop_dir):
     src = ReplayCamera(tabletop_dir)
     out = record(src, tmp_path / "rec", count=2)
-    pairs = find_frames(out)
-    assert [p[0].name for p in pairs] == ["color_000000.png", "color_000001.png"]
+    pairs = find_frames(out)  # the one frame layout (egagrasp.data.frames)
+    assert [(c.name, d.name) for c, d in pairs] == [
+        ("frame_000000_RGB.png", "frame_000000_depth.png"),
+        ("frame_000001_RGB.png", "frame_000001_depth.png")]
     again = ReplayCamera(out)
     a, b = src.read(), again.read()
     assert np.array_equal(a.rgb, b.rgb)
     assert np.array_equal(np.isnan(a.depth), np.isnan(b.depth))
     assert np.allclose(a.depth, b.depth, equal_nan=True, atol=5e-4)
     assert again.intrinsics == src.intrinsics
+    # the real frame is millimetres already: written back losslessly
+    assert np.array_equal(cv2.imread(str(pairs[0][1]), cv2.IMREAD_UNCHANGED),
+                          cv2.imread(str(tabletop_dir / "depth.png"), cv2.IMREAD_UNCHANGED))
+    # recording again adds frames after the highest one, never overwrites
+    record(src, out, count=1)
+    assert [c.name for c, _ in find_frames(out)][-1] == "frame_000002_RGB.png"
+
+
+def test_an_old_color_nnn_folder_still_reads(tmp_path, tabletop_dir):
+    """A replay folder of the older layout (``color_NNNNNN.png`` + ``depth_NNNNNN.png``, what
+    ``record`` wrote before the one frame format), read frame by frame as OpenCV reads the
+    files themselves (uint16 millimetres × depth_scale, 0 = hole)."""
+    old = tmp_path / "old"
+    old.mkdir()
+    shutil.copy(tabletop_dir / "camera.json", old / "camera.json")
+    src_rgb = cv2.imread(str(tabletop_dir / "color.png"), cv2.IMREAD_COLOR)
+    src_d = cv2.imread(str(tabletop_dir / "depth.png"), cv2.IMREAD_UNCHANGED)
+    bgr = [src_rgb, np.ascontiguousarray(src_rgb[:, ::-1])]  # two different frames
+    units = [src_d, np.where(src_d > 0, src_d + 7, 0).astype(np.uint16)]
+    for i in range(2):
+        cv2.imwrite(str(old / f"color_{i:06d}.png"), bgr[i])
+        cv2.imwrite(str(old / f"depth_{i:06d}.png"), units[i])
+    scale = json.loads((old / "camera.json").read_text())["depth_scale"]
+    assert [(c.name, d.name) for c, d in find_frames(old)] == [
+        ("color_000000.png", "depth_000000.png"), ("color_000001.png", "depth_000001.png")]
+    cam = ReplayCamera(old, loop=False)
+    assert len(cam) == 2
+    for i in range(2):
+        f = cam.read()
+        assert f.meta["source"].endswith(f"color_{i:06d}.png")
+        expected_rgb = cv2.cvtColor(cv2.imread(str(old / f"color_{i:06d}.png")),
+                                    cv2.COLOR_BGR2RGB)
+        raw = cv2.imread(str(old / f"depth_{i:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert np.array_equal(f.rgb, expected_rgb)
+        assert np.array_equal(np.isnan(f.depth), raw == 0)
+        np.testing.assert_allclose(f.depth[raw > 0], raw[raw > 0] * scale, rtol=1e-6)
+    with pytest.raises(StopIteration):
+        cam.read()
+    # the single-frame layout (color.png + depth.png) too: the shared tabletop folder
+    assert [(c.name, d.name) for c, d in find_frames(tabletop_dir)] == [
+        ("color.png", "depth.png")]
 
 
 def test_replay_errors(tmp_path):

@@ -12,7 +12,6 @@ highest one already there, so capturing again adds to a folder.
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import time
 from pathlib import Path
@@ -122,17 +121,14 @@ def _check_depth_units(depth: Any, depth_scale: float, source: str) -> None:
                          "(use a larger --depth-scale, e.g. 0.001 for millimetres)")
 
 
-#: names capture writes in --out: camera.json and frame_NNNNNN_{RGB.png, depth.png,
-#: camera.json} (and the other depth files a frame folder may hold)
-_WRITTEN = re.compile(r"^(camera\.json|frame_\d+_(RGB\.png|depth\.(png|tiff|npy)|"
-                      r"camera\.json))$")
-
-
 def check_out(out: str | Path) -> Path:
     """``--out`` as a frame folder that frames can be added to, checked before anything is
     written: ValueError when it (or a folder above it) is a file, or when it holds a
     directory (or anything but a file) under a name capture writes (``camera.json``,
-    ``frame_NNNNNN_RGB.png`` …).  Nothing is created here."""
+    ``frame_NNNNNN_RGB.png`` …: :data:`egagrasp.data.frames.WRITTEN_NAME`).  Nothing is
+    created here."""
+    from egagrasp.data.frames import WRITTEN_NAME
+
     out = Path(out)
     for p in (out, *out.parents):
         if p.is_dir():
@@ -144,7 +140,7 @@ def check_out(out: str | Path) -> Path:
             raise ValueError(f"{where}{p} is {what}, not a folder")
     if out.is_dir():
         for entry in sorted(out.iterdir()):
-            if _WRITTEN.match(entry.name) and not entry.is_file():
+            if WRITTEN_NAME.match(entry.name) and not entry.is_file():
                 kind = "a directory" if entry.is_dir() else "not a regular file"
                 raise ValueError(f"--out {out}: {entry} is {kind}, where capture writes a "
                                  "frame file of that name; move it away or use another --out")
@@ -154,9 +150,9 @@ def check_out(out: str | Path) -> Path:
 def frames_before(out: str | Path) -> int:
     """The number the next frame of ``out`` gets (``frame_NNNNNN`` after the highest one):
     where a simulated capture continues its scenes."""
-    from egagrasp.data.frames import next_prefix
+    from egagrasp.data.frames import next_index
 
-    return int(next_prefix(out).rpartition("_")[2])
+    return next_index(out)
 
 
 def continue_scenes(cell: Any, start: int, seed: int) -> None:

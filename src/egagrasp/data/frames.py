@@ -20,6 +20,21 @@ Layout (one folder, or sub-folders of such folders)::
 ``<prefix>`` is ``frame_NNNNNN`` for captured frames; any name without ``_`` at its end works.
 A frame is known by its colour or depth file; labels are optional (an unlabelled frame is not
 a training item yet).  Every write is atomic (temp file + rename).
+
+Integer depth whose camera file gives no ``depth_scale`` (or that comes without one) is in
+millimetres, :data:`DEFAULT_DEPTH_SCALE`, for every reader of frames.
+
+Older replay folders (``shared/data/scenes/tabletop_rgbd``, and what ``hardware.replay.record``
+wrote before) are read, never written::
+
+    camera.json                 as above
+    color.png, depth.png        one frame, or
+    color_000000.png, depth_000000.png, …   a sequence (pairs by the name after "color";
+                                colour also .jpg, depth also .tiff/.tif)
+
+:func:`find_rgbd_pairs` lists the (colour, depth) files of either layout and
+:func:`read_frame` reads any such files, with the checks every entry point shares
+(``predict``, ``run --camera replay:DIR`` and ``capture`` read through it).
 """
 
 from __future__ import annotations
@@ -35,7 +50,7 @@ import cv2
 import numpy as np
 
 from egagrasp.camera import CameraIntrinsics
-from egagrasp.data import io
+from egagrasp.data import checks, io
 from egagrasp.errors import DatasetError
 from egagrasp.fileio import (
     FileTooLargeError,
@@ -46,14 +61,24 @@ from egagrasp.fileio import (
 )
 from egagrasp.grasp import geometry
 
-__all__ = ["DEPTH_SUFFIXES", "FrameFiles", "encode_depth_png", "find_frames", "next_prefix",
-           "read_camera_dict", "read_camera_json", "write_frame"]
+__all__ = ["DEFAULT_DEPTH_SCALE", "DEPTH_SUFFIXES", "WRITTEN_NAME", "FrameFiles",
+           "encode_depth_png", "find_frames", "find_rgbd_pairs", "frame_prefix", "next_index",
+           "next_prefix", "read_camera_dict", "read_camera_json", "read_frame", "write_frame"]
 
 RGB_SUFFIX = "_RGB.png"
 #: depth files a frame may have, in the order they are looked for
 DEPTH_SUFFIXES = ("_depth.png", "_depth.tiff", "_depth.npy")
+#: metres per unit of integer depth without a ``depth_scale`` (millimetres: RealSense's and the
+#: tabletop frame's), wherever frames are read or written
 DEFAULT_DEPTH_SCALE = 0.001
 _PREFIX = re.compile(r"^frame_(\d+)$")
+#: names :func:`write_frame` writes in a folder (``camera.json``, ``frame_NNNNNN_RGB.png``,
+#: ``…_depth.png``, ``…_camera.json``; the other depth files a frame may have too)
+WRITTEN_NAME = re.compile(r"^(camera\.json|frame_\d+(" + "|".join(
+    re.escape(s) for s in (RGB_SUFFIX, *DEPTH_SUFFIXES, "_camera.json")) + "))$")
+#: the older replay layout's files (read only): ``color*`` with ``depth*`` of the same tail
+_LEGACY_COLOUR_EXT = (".png", ".jpg", ".jpeg")
+_LEGACY_DEPTH_EXT = (".png", ".tiff", ".tif")
 
 
 def read_camera_dict(path: str | os.PathLike) -> dict[str, Any]:
@@ -146,9 +171,8 @@ class FrameFiles:
         rgb = io.read_rgb(self.rgb) if self.rgb is not None else None
         depth = None
         if self.depth is not None:
-            s = scale if scale is not None else (DEFAULT_DEPTH_SCALE if self.depth.suffix
-                                                 == ".png" else None)
-            depth = io.read_depth(self.depth, depth_scale=s)
+            depth = io.read_depth(self.depth, depth_scale=DEFAULT_DEPTH_SCALE if scale is None
+                                  else scale)  # float depth is metres whatever the scale
         if rgb is None and depth is None:
             raise DatasetError(f"frame {self.folder / self.prefix}: neither {RGB_SUFFIX} nor "
                                f"a depth file ({', '.join(DEPTH_SUFFIXES)})")
@@ -217,8 +241,40 @@ def find_frames(folder: str | os.PathLike, recursive: bool = True) -> list[Frame
     return [FrameFiles(d, prefix) for d, prefix in sorted(found)]
 
 
-def next_prefix(folder: str | os.PathLike) -> str:
-    """``frame_NNNNNN`` after the highest one in ``folder`` (``frame_000000`` when none)."""
+def find_rgbd_pairs(folder: str | os.PathLike, what: str = "replay folder"
+                    ) -> list[tuple[Path, Path]]:
+    """(colour, depth) files of the frames of ``folder`` that have both, in name order: the
+    older ``color*``/``depth*`` pairs where there are any (module doc), else this layout's
+    frames (not those of sub-folders).  DatasetError naming ``what`` when there are none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise DatasetError(f"{what} {folder} does not exist")
+    pairs = []
+    for c in sorted(folder.iterdir()):
+        if not (c.name.startswith("color") and c.suffix.lower() in _LEGACY_COLOUR_EXT):
+            continue
+        stem = "depth" + c.stem[len("color"):]
+        d = next((p for p in (folder / (stem + ext) for ext in _LEGACY_DEPTH_EXT)
+                  if p.is_file()), None)
+        if d is not None:
+            pairs.append((c, d))
+    if not pairs:
+        pairs = [(f.rgb, f.depth) for f in find_frames(folder, recursive=False)
+                 if f.rgb is not None and f.depth is not None]
+    if not pairs:
+        raise DatasetError(f"no frames in {folder}: expected <prefix>_RGB.png + "
+                           "<prefix>_depth.png pairs (or an older recording's color.png + "
+                           "depth.png, color_NNNNNN.png + depth_NNNNNN.png) and camera.json")
+    return pairs
+
+
+def frame_prefix(index: int) -> str:
+    """The prefix of frame number ``index``: ``frame_NNNNNN``."""
+    return f"frame_{int(index):06d}"
+
+
+def next_index(folder: str | os.PathLike) -> int:
+    """The number after the highest ``frame_NNNNNN`` in ``folder`` (0 when none)."""
     folder = Path(folder)
     n = -1
     if folder.is_dir():
@@ -226,7 +282,69 @@ def next_prefix(folder: str | os.PathLike) -> str:
             m = _PREFIX.match(f.prefix)
             if m:
                 n = max(n, int(m.group(1)))
-    return f"frame_{n + 1:06d}"
+    return n + 1
+
+
+def next_prefix(folder: str | os.PathLike) -> str:
+    """``frame_NNNNNN`` after the highest one in ``folder`` (``frame_000000`` when none)."""
+    return frame_prefix(next_index(folder))
+
+
+def read_frame(rgb_path: str | os.PathLike | None, depth_path: str | os.PathLike | None,
+               camera_json: str | os.PathLike | None = None
+               ) -> tuple[np.ndarray | None, np.ndarray | None, dict[str, Any] | None]:
+    """Read one RGB-D frame from files → (rgb, depth_m, intrinsics), with the frame checks
+    every entry point shares (``predict``, replay, ``capture``).
+
+    Args:
+        rgb_path: PNG/JPEG colour image (None: no RGB).
+        depth_path: float TIFF/``.npy`` in metres, or integer (uint16) PNG/TIFF/``.npy`` in
+            units of the camera file's ``depth_scale`` (without one
+            :data:`DEFAULT_DEPTH_SCALE`: millimetres).  None: no depth.
+        camera_json: intrinsics JSON (``fx, fy, cx, cy`` px, optional ``width``, ``height``,
+            ``depth_scale``); returned as a dict, None when not given.
+
+    Returns:
+        rgb H×W×3 uint8 (RGB order) or None; depth H×W float32 metres with holes (0, negative,
+        non-finite) as NaN, or None; the intrinsics dict or None.
+
+    Raises:
+        DatasetError: a file is missing or unreadable, or the sizes disagree (the message
+            names the file; no ``reason``: the reader's refusal, not a check's);
+            :class:`~egagrasp.data.checks.InputError` (a DatasetError) for the frame checks
+            every entry point shares: 8-bit or millimetre depth, no valid depth pixel,
+            intrinsics implausible for the image (principal point outside it, focal lengths
+            outside 0.2–5× its longer side).
+    """
+    camera = read_camera_dict(camera_json) if camera_json is not None else None
+    try:
+        rgb = io.read_rgb(rgb_path, what="RGB image") if rgb_path is not None else None
+        raw = io.read_depth_array(depth_path) if depth_path is not None else None
+    except io.FileError as exc:  # the reader's refusal (a DatasetError) with its words
+        raise DatasetError(str(exc)) from None
+    depth = None
+    if raw is not None:
+        path = Path(depth_path)
+        # the checks every entry point shares (egagrasp.data.checks): 16-bit or float,
+        # metres, a valid pixel, a plausible median
+        scale = None if raw.dtype.kind == "f" else \
+            (camera or {}).get("depth_scale") or DEFAULT_DEPTH_SCALE
+        where = f"depth_scale of camera file {camera_json}" if camera_json is not None else \
+            f"depth_scale (default {DEFAULT_DEPTH_SCALE:g})"
+        depth = checks.depth_to_metres(raw, scale, f"depth image {path}", scale_name=where,
+                                       path=path, scale_range=(0.0, 10.0))
+        depth = checks.check_depth(depth, f"depth image {path}", path=path, fix=(
+            "write float depth in metres, or a 16-bit PNG in units of camera.json's "
+            "depth_scale"))
+    if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape:
+        raise DatasetError(f"{rgb_path} is {rgb.shape[1]}×{rgb.shape[0]} but {depth_path} is "
+                           f"{depth.shape[1]}×{depth.shape[0]}: register the depth to the "
+                           "colour image first")
+    if camera is not None and (rgb is not None or depth is not None):  # width/height too
+        h, w = rgb.shape[:2] if rgb is not None else depth.shape
+        checks.check_intrinsics(camera, w, h, owner=f"camera file {camera_json}",
+                                key=f"camera file {camera_json}: {{}}", path=camera_json)
+    return rgb, depth, camera
 
 
 def encode_png(img: np.ndarray, path: str | os.PathLike = "image") -> bytes:

@@ -79,12 +79,13 @@ def _why_unreadable(path: Path) -> str:
     return why or f"truncated or corrupt ({size} bytes), or not an image"
 
 
-def read_rgb(path: str | os.PathLike) -> np.ndarray:
-    """Read a colour image as H×W×3 uint8 RGB (grey images are expanded, alpha dropped)."""
+def read_rgb(path: str | os.PathLike, what: str = "image") -> np.ndarray:
+    """Read a colour image as H×W×3 uint8 RGB (grey images are expanded, alpha dropped);
+    ``what`` names it in the refusal ("cannot read RGB image …")."""
     path = Path(path)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise FileError(f"cannot read image {path}: {_why_unreadable(path)}", path)
+        raise FileError(f"cannot read {what} {path}: {_why_unreadable(path)}", path)
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -123,60 +124,35 @@ def read_depth(path: str | os.PathLike, depth_scale: float | None = None) -> np.
 
     Float TIFF (or ``.npy``) in metres; with ``depth_scale`` (metres per unit, from the
     folder's ``camera.json``) also integer depth: a 16-bit PNG/TIFF or ``.npy`` (0 = no
-    reading).  TIFFs use ``tifffile``; LZW-compressed files (Jacquard) need the optional
-    ``imagecodecs`` package there, so when it is absent the file is decoded by OpenCV's
-    libtiff instead.
+    reading).  The file is decoded by :func:`read_depth_array`.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileError(f"cannot read depth {path}: no such file", path)
-    if path.suffix.lower() in (".png", ".npy"):
-        return _read_depth_units(path, depth_scale)
-    cut = _tiff_truncated(path)
-    if cut is not None:
-        raise FileError(f"cannot read depth {path}: {cut}", path)
-    arr = None
-    try:
-        import tifffile
-
-        arr = tifffile.imread(str(path))
-    except ValueError as exc:  # compression codec missing (imagecodecs not installed)
-        if "imagecodecs" not in str(exc):
-            raise FileError(f"cannot read depth {path}: truncated or corrupt ({exc})",
-                            path) from exc
-    except Exception as exc:  # corrupt / not a TIFF
-        raise FileError(f"cannot read depth {path}: truncated or corrupt ({exc})",
-                        path) from exc
-    if arr is None:
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if arr is None:
-            raise FileError(f"cannot read depth {path}: unsupported or corrupt TIFF", path)
-    arr = np.squeeze(np.asarray(arr))
-    if arr.size == 0:
-        raise FileError(f"cannot read depth {path}: no pixels decoded (truncated or corrupt "
-                        "file)", path)
-    if arr.ndim != 2:
-        raise FileError(f"depth {path} must be a single-channel image, got shape {arr.shape}",
-                        path)
+    arr = read_depth_array(path)
+    if path.suffix.lower() == ".png" and arr.dtype != np.uint16:
+        raise FileError(f"depth {path} is an {arr.dtype} PNG: depth PNGs must be 16-bit "
+                        "(units of camera.json's depth_scale, e.g. millimetres)", path,
+                        "depth_implausible")
     return _scaled_depth(arr, path, depth_scale)
 
 
-def _scaled_depth(arr: np.ndarray, path: Path, depth_scale: float | None) -> np.ndarray:
-    if arr.dtype.kind in "ui":
-        if depth_scale is None:
-            raise FileError(
-                f"depth {path} is {arr.dtype}, expected float metres (integer depth needs a "
-                "depth_scale, metres per unit, in the folder's camera.json)", path,
-                "depth_implausible")
-        arr = arr.astype(np.float64) * float(depth_scale)
-    elif arr.dtype.kind != "f":
-        raise FileError(f"depth {path} has unsupported type {arr.dtype}", path)
-    return depth_holes_to_nan(arr)
+def read_depth_array(path: str | os.PathLike) -> np.ndarray:
+    """A depth file decoded as it is stored: H×W integer device units or float metres.
 
-
-def _read_depth_units(path: Path, depth_scale: float | None) -> np.ndarray:
-    """A 16-bit PNG or a ``.npy`` depth image (see :func:`read_depth`)."""
-    if path.suffix.lower() == ".npy":
+    ``.npy``; TIFF through ``tifffile`` (LZW-compressed files, Jacquard's, need the optional
+    ``imagecodecs`` package there, so when it is absent OpenCV's libtiff decodes them); any
+    other image (16-bit PNG) through OpenCV.  :class:`FileError` naming the file when it is
+    missing, cannot be decoded or has more than one channel; the units are the caller's
+    (:func:`read_depth`, :func:`egagrasp.data.frames.read_frame`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileError(f"cannot read depth {path}: no such file", path)
+    suffix = path.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        arr = _read_tiff(path)
+        if arr.size == 0:
+            raise FileError(f"cannot read depth {path}: no pixels decoded (truncated or "
+                            "corrupt file)", path)
+    elif suffix == ".npy":
         try:
             arr = np.load(path, allow_pickle=False)
         except (OSError, ValueError, EOFError) as exc:
@@ -190,11 +166,41 @@ def _read_depth_units(path: Path, depth_scale: float | None) -> np.ndarray:
     if arr.ndim != 2 or arr.size == 0:
         raise FileError(f"depth {path} must be a single-channel image, got shape {arr.shape}",
                         path)
-    if path.suffix.lower() == ".png" and arr.dtype != np.uint16:
-        raise FileError(f"depth {path} is an {arr.dtype} PNG: depth PNGs must be 16-bit "
-                        "(units of camera.json's depth_scale, e.g. millimetres)", path,
-                        "depth_implausible")
-    return _scaled_depth(arr, path, depth_scale)
+    return arr
+
+
+def _read_tiff(path: Path) -> np.ndarray:
+    cut = _tiff_truncated(path)
+    if cut is not None:
+        raise FileError(f"cannot read depth {path}: {cut}", path)
+    try:
+        import tifffile
+
+        return np.asarray(tifffile.imread(str(path)))
+    except ValueError as exc:  # compression codec missing (imagecodecs not installed)
+        if "imagecodecs" not in str(exc):
+            raise FileError(f"cannot read depth {path}: truncated or corrupt ({exc})",
+                            path) from exc
+    except Exception as exc:  # corrupt / not a TIFF
+        raise FileError(f"cannot read depth {path}: truncated or corrupt ({exc})",
+                        path) from exc
+    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise FileError(f"cannot read depth {path}: unsupported or corrupt TIFF", path)
+    return arr
+
+
+def _scaled_depth(arr: np.ndarray, path: Path, depth_scale: float | None) -> np.ndarray:
+    if arr.dtype.kind in "ui":
+        if depth_scale is None:
+            raise FileError(
+                f"depth {path} is {arr.dtype}, expected float metres (integer depth needs a "
+                "depth_scale, metres per unit, in the folder's camera.json)", path,
+                "depth_implausible")
+        arr = arr.astype(np.float64) * float(depth_scale)
+    elif arr.dtype.kind != "f":
+        raise FileError(f"depth {path} has unsupported type {arr.dtype}", path)
+    return depth_holes_to_nan(arr)
 
 
 def check_depth(depth: np.ndarray, path: str | os.PathLike,

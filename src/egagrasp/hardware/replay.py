@@ -1,14 +1,15 @@
 """Recorded RGB-D frames as a :class:`~egagrasp.hardware.protocols.Camera`, and the recorder.
 
-A replay folder (the layout of ``shared/data/scenes/tabletop_rgbd``)::
+A replay folder is a frame folder (:mod:`egagrasp.data.frames`: ``camera.json``,
+``<prefix>_RGB.png``, ``<prefix>_depth.png``; what ``egagrasp capture`` and :func:`record`
+write) or an older recording (``color.png``/``depth.png``, ``color_NNNNNN.png``/
+``depth_NNNNNN.png``: the layout of ``shared/data/scenes/tabletop_rgbd``), and optionally::
 
-    camera.json            intrinsics: width, height, fx, fy, cx, cy; depth_scale (m/unit)
-    color.png, depth.png   one frame, or
-    color_000000.png, depth_000000.png, …   a sequence (pairs by the name after "color")
-    workspace_mask.png     optional: non-zero where grasps are allowed
+    workspace_mask.png     non-zero where grasps are allowed
 
 Depth is a uint16 PNG/TIFF in ``depth_scale`` units (default 0.001: millimetres, 0 = no
-reading) or a float TIFF in metres.  :func:`record` writes this layout from any camera.
+reading) or a float TIFF in metres.  Files are listed, read and written by
+:mod:`egagrasp.data.frames` (imported lazily: it imports torch with ``egagrasp.data``).
 """
 
 from __future__ import annotations
@@ -27,35 +28,12 @@ from .protocols import Camera, Frame, make_frame
 
 __all__ = ["ReplayCamera", "find_frames", "read_workspace_mask", "record", "save_frame"]
 
-_COLOR_EXT = (".png", ".jpg", ".jpeg")
-_DEPTH_EXT = (".png", ".tiff", ".tif")
-
-
 def find_frames(folder: str | os.PathLike) -> list[tuple[Path, Path]]:
-    """(colour, depth) file pairs of a replay folder, in name order."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise DatasetError(f"replay folder {folder} does not exist")
-    pairs = []
-    for c in sorted(folder.iterdir()):
-        if not (c.name.startswith("color") and c.suffix.lower() in _COLOR_EXT):
-            continue
-        stem = "depth" + c.stem[len("color"):]
-        for ext in _DEPTH_EXT:
-            d = folder / (stem + ext)
-            if d.is_file():
-                pairs.append((c, d))
-                break
-    if not pairs:  # a frame folder (egagrasp capture): <prefix>_RGB.png + <prefix>_depth.*
-        from egagrasp.data.frames import find_frames as find_frame_files
+    """(colour, depth) file pairs of a replay folder, in name order
+    (:func:`egagrasp.data.frames.find_rgbd_pairs`)."""
+    from egagrasp.data.frames import find_rgbd_pairs
 
-        pairs = [(f.rgb, f.depth) for f in find_frame_files(folder, recursive=False)
-                 if f.rgb is not None and f.depth is not None]
-    if not pairs:
-        raise DatasetError(f"no frames in {folder}: expected color.png + depth.png (or "
-                           "color_NNNNNN.png + depth_NNNNNN.png pairs, or a captured folder's "
-                           "<prefix>_RGB.png + <prefix>_depth.png) and camera.json")
-    return pairs
+    return find_rgbd_pairs(folder, what="replay folder")
 
 
 def read_workspace_mask(path: str | os.PathLike, shape: tuple[int, int] | None = None
@@ -130,7 +108,7 @@ class ReplayCamera:
             self.index = 0
         color, depth_path = self.pairs[self.index]
         self.index += 1
-        from egagrasp.engine.predict import read_frame  # (engine imports torch: lazily)
+        from egagrasp.data.frames import read_frame
 
         rgb, depth, _ = read_frame(color, depth_path, self._camera_json)
         return make_frame(rgb, depth, self._intrinsics, timestamp=time.time(),
@@ -141,27 +119,24 @@ class ReplayCamera:
 
 
 def save_frame(frame: Frame, folder: str | os.PathLike, index: int | None = None,
-               depth_scale: float = 0.001) -> tuple[Path, Path]:
-    """Write a frame in the replay layout (uint16 depth in ``depth_scale`` units, 0 = hole);
-    writes ``camera.json`` when missing.  Returns the (colour, depth) paths."""
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    suffix = "" if index is None else f"_{index:06d}"
-    if not (folder / "camera.json").is_file():
-        frame.intrinsics.to_json(folder / "camera.json", depth_scale=depth_scale,
-                                 depth_units="depth*.png is uint16; metres = value * "
-                                             "depth_scale; 0 = no reading")
-    c, d = folder / f"color{suffix}.png", folder / f"depth{suffix}.png"
-    if frame.rgb is not None:
-        cv2.imwrite(str(c), cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR))
-    units = np.nan_to_num(frame.depth / depth_scale, nan=0.0)
-    cv2.imwrite(str(d), np.clip(np.round(units), 0, 65535).astype(np.uint16))
-    return c, d
+               depth_scale: float = 0.001) -> tuple[Path | None, Path]:
+    """Write a frame into the frame folder ``folder``
+    (:func:`egagrasp.data.frames.write_frame`: ``frame_NNNNNN_RGB.png``, uint16
+    ``frame_NNNNNN_depth.png`` in ``depth_scale`` units, 0 = hole, and ``camera.json``);
+    ``index`` is its number (default: after the highest one there).  Returns the (colour,
+    depth) paths (colour None for a frame without one)."""
+    from egagrasp.data.frames import frame_prefix, write_frame
+
+    ff = write_frame(folder, frame.rgb, frame.depth, frame.intrinsics,
+                     prefix=None if index is None else frame_prefix(index),
+                     depth_scale=depth_scale)
+    return ff.rgb, ff.depth
 
 
 def record(camera: Camera, folder: str | os.PathLike, count: int = 1,
            depth_scale: float = 0.001) -> Path:
-    """Record ``count`` frames of ``camera`` into a replay folder."""
-    for i in range(int(count)):
-        save_frame(camera.read(), folder, i if count > 1 else None, depth_scale)
+    """Record ``count`` frames of ``camera`` into the frame folder ``folder``, numbered after
+    the frames already there (``egagrasp capture`` does the same with the input checks)."""
+    for _ in range(int(count)):
+        save_frame(camera.read(), folder, depth_scale=depth_scale)
     return Path(folder)
