@@ -226,7 +226,7 @@ def test_local_ground_removes_a_ramp_and_keeps_objects():
 
 
 def test_finger_check_refuses_a_finger_on_a_wall_and_keeps_a_free_grasp():
-    from egagrasp.topdown import finger_clear
+    from egagrasp.grasp.gripper import finger_clear
 
     k = CameraIntrinsics(400, 400, 500.0, 500.0, 199.5, 199.5)
     T = camera_pose(0.5, tilt_deg=0.0)
@@ -243,7 +243,7 @@ def test_finger_check_refuses_a_finger_on_a_wall_and_keeps_a_free_grasp():
 
 
 def test_a_grasp_whose_fingers_land_on_the_object_opens_wider_until_they_clear():
-    from egagrasp.topdown import finger_clear, widen_until_clear
+    from egagrasp.grasp.gripper import finger_clear, widen_until_clear
 
     k = CameraIntrinsics(400, 400, 500.0, 500.0, 199.5, 199.5)
     T = camera_pose(0.5, tilt_deg=0.0)

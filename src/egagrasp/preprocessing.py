@@ -1,8 +1,10 @@
 """Preprocessing configuration shared by datasets, checkpoints and every inference path.
 
 A model's checkpoint stores one :class:`Preprocessing`; whatever feeds that model (dataset,
-evaluation, simulation, the real camera) builds its input with the same object, so training and
-inference can never normalise differently (a known defect of the reference code).
+evaluation, simulation, the real camera) builds its input with the same object through the one
+function :func:`egagrasp.data.preprocess.make_input`, so training and inference can never
+normalise differently (a known defect of the reference code).  This module is only the record
+(a leaf: it imports nothing of the project).
 """
 
 from __future__ import annotations

@@ -39,10 +39,11 @@ import numpy as np
 
 from egagrasp.camera import CameraIntrinsics
 from egagrasp.grasp import geometry
+from egagrasp.grasp.gripper import finger_clear, widen_until_clear  # re-exported
 
 __all__ = [
     "DEFAULT_RESOLUTION", "HEIGHT_RANGE", "SupportPlane", "TopDownView", "Workspace",
-    "fit_plane", "range_to_z", "topdown_view",
+    "finger_clear", "fit_plane", "range_to_z", "topdown_view", "widen_until_clear",
 ]
 
 #: metres per map pixel (2.5 mm: a 14 cm gripper opening is 56 px)
@@ -846,78 +847,3 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
     gap = max(2, int(np.ceil(stride * footprint / resolution)) + 1)
     view.allowed = _allowed_mask(observed, gap)
     return view
-
-
-#: the parallel-jaw finger the free-space check of :func:`finger_clear` assumes (m): the
-#: executors open 1 cm wider than planned on each side (sim.gripper's margin, the robot
-#: loop's), pads 12 mm thick along the closing axis and 24 mm wide (the 2F-140's); how deep
-#: below the object's top the fingertips go (never closer than ``FLOOR_GAP`` to the
-#: support); clearance for depth noise
-FINGER_OFFSET = 0.01
-FINGER_THICKNESS = 0.012
-FINGER_WIDTH = 0.024
-GRASP_DEPTH = 0.02
-FLOOR_GAP = 0.005
-CLEARANCE = 0.008
-
-
-#: opening factors :func:`widen_until_clear` tries for a grasp whose fingers land on something
-WIDEN_FACTORS = (1.25, 1.5)
-
-
-def widen_until_clear(view: TopDownView, grasps: np.ndarray, max_opening: float,
-                      factors: tuple[float, ...] = WIDEN_FACTORS
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Grasps (N, 5, map pixels) whose fingers land on something, opened wider until they
-    clear: each refused grasp tries ``opening × factor`` for the factors in order (at most
-    ``max_opening`` pixels) and keeps the first that :func:`finger_clear` passes.  A parallel
-    jaw closes until it touches, so a wider start only has to leave room for the fingers.
-    Returns ``(grasps, clear)``: the grasps with the openings used, and which are clear now."""
-    g = np.array(geometry.as_grasps(grasps) if len(grasps) else np.zeros((0, 5)), np.float64)
-    ok = finger_clear(view, g)
-    for f in factors:
-        todo = np.flatnonzero(~ok & (g[:, 3] < max_opening))
-        if not len(todo):
-            break
-        trial = g[todo].copy()
-        trial[:, 3] = np.minimum(trial[:, 3] * f, max_opening)
-        now = finger_clear(view, trial)
-        g[todo[now]] = trial[now]
-        ok[todo[now]] = True
-    return g, ok
-
-
-def finger_clear(view: TopDownView, grasps: np.ndarray, thickness: float = FINGER_THICKNESS,
-                 width: float = FINGER_WIDTH, depth: float = GRASP_DEPTH,
-                 clearance: float = CLEARANCE, offset: float = FINGER_OFFSET,
-                 samples: int = 5) -> np.ndarray:
-    """Which map-pixel grasps (N, 5) leave room for the fingers: bool (N,).
-
-    A vertical parallel-jaw grasp lowers both open fingers beside the object until their tips
-    are ``depth`` below the height at the grasp centre (but ``FLOOR_GAP`` above the support).
-    A grasp is refused when the height map under either finger's footprint (``thickness`` ×
-    ``width`` metres, ``offset`` outside the planned opening) rises above the tips by more than
-    ``clearance``: that finger would land on the object's top, a wall or a neighbour instead of
-    beside the object.  A geometric check of the gripper, the same for every camera.
-    """
-    g = geometry.as_grasps(grasps) if len(grasps) else np.zeros((0, 5))
-    if not len(g) or view.height is None:
-        return np.ones(len(g), bool)
-    r = view.resolution
-    h_c = view.height[np.clip(np.rint(g[:, 1]).astype(int), 0, view.shape[0] - 1),
-                      np.clip(np.rint(g[:, 0]).astype(int), 0, view.shape[1] - 1)]
-    tip = np.maximum(h_c - depth, FLOOR_GAP)
-    axis = geometry.opening_axis(g[:, 2])  # (N, 2) unit, along the closing direction
-    across = np.stack([np.sin(g[:, 2]), np.cos(g[:, 2])], -1)
-    a = np.linspace(offset / r, (offset + thickness) / r, samples)  # outward from the edge
-    b = np.linspace(-0.5, 0.5, samples) * (width / r)
-    ok = np.ones(len(g), bool)
-    for side in (-1.0, 1.0):
-        edge = g[:, None, None, :2] + side * (g[:, 3, None, None, None] / 2 + a[None, :, None,
-                                                                              None]) \
-            * axis[:, None, None, :] + b[None, None, :, None] * across[:, None, None, :]
-        u = np.clip(np.rint(edge[..., 0]).astype(int), 0, view.shape[1] - 1)
-        v = np.clip(np.rint(edge[..., 1]).astype(int), 0, view.shape[0] - 1)
-        under = view.height[v, u].reshape(len(g), -1).max(axis=1)
-        ok &= under <= tip + clearance
-    return ok

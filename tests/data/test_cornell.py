@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from egagrasp.data import CornellDataset, LabelWarning, open_dataset, prepare_input
+from egagrasp.data import CornellDataset, LabelWarning, make_input, open_dataset
 from egagrasp.data.cornell import CORNELL_CROP_SIZE, generate_cornell_depth
 from egagrasp.errors import DatasetError
 from egagrasp.preprocessing import Preprocessing
@@ -43,7 +43,8 @@ def test_item_contract(cornell_root, tmp_path):
     raw = ds.load_raw(3)
     assert raw.rgb.dtype == np.uint8 and raw.rgb.shape == (480, 640, 3)
     assert raw.depth.dtype == np.float32 and raw.depth.shape == (480, 640)
-    x, win = prepare_input(raw.rgb, raw.depth, ds.prep)
+    inp = make_input(raw.rgb, raw.depth, ds.prep)
+    x, win = inp.tensor(), inp.window
     np.testing.assert_allclose(item["x"].numpy(), x, atol=1e-6)
     np.testing.assert_allclose(ds.ground_truth(3), win.to_network(raw.grasps), atol=1e-9)
     for kw, c in ((dict(channels="d"), 1), (dict(channels="rgb"), 3), (dict(input_size=96), 4)):

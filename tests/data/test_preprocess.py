@@ -1,4 +1,4 @@
-"""prepare_input, CropWindow exactness, hole filling, normalisation and channel order."""
+"""make_input, CropWindow exactness, hole filling, normalisation and channel order."""
 
 from __future__ import annotations
 
@@ -10,11 +10,17 @@ from egagrasp.data.preprocess import (
     crop_window,
     fill_depth_holes,
     gt_centre,
-    prepare_input,
+    make_input,
     stack_channels,
 )
 from egagrasp.grasp import geometry
 from egagrasp.preprocessing import Preprocessing
+
+
+def tensor_and_window(rgb, depth, prep):
+    """(network input, crop window) of a frame through :func:`make_input`."""
+    inp = make_input(rgb, depth, prep)
+    return inp.tensor(), inp.window
 
 
 def scene(h=480, w=640, seed=0):
@@ -26,7 +32,7 @@ def scene(h=480, w=640, seed=0):
 
 def test_window_inverse_round_trip_is_exact():
     rgb, depth = scene()
-    x, win = prepare_input(rgb, depth, Preprocessing(crop_size=300))
+    x, win = tensor_and_window(rgb, depth, Preprocessing(crop_size=300))
     assert x.shape == (4, 224, 224) and x.dtype == np.float32
     np.testing.assert_allclose(win.matrix @ np.vstack([win.inverse, [0, 0, 1]]),
                                [[1, 0, 0], [0, 1, 0]], atol=1e-12)
@@ -45,7 +51,7 @@ def test_image_content_matches_the_matrix():
     rgb[300:310, 400:420] = 255
     depth = np.ones((480, 640), np.float32)
     prep = Preprocessing(crop_size=300, channels="rgb", rgb_norm="none")
-    x, win = prepare_input(rgb, depth, prep)
+    x, win = tensor_and_window(rgb, depth, prep)
     img = x[0]
     ys, xs = np.mgrid[0:224, 0:224]
     cx, cy = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
@@ -67,13 +73,13 @@ def test_crop_modes_and_padding():
     assert (w.x0, w.y0) == (640 - 224, 480 - 224)
     # a crop larger than the image is padded, not an error
     rgb, depth = scene(100, 120)
-    x, w = prepare_input(rgb, depth, Preprocessing(crop_size=200, input_size=64))
+    x, w = tensor_and_window(rgb, depth, Preprocessing(crop_size=200, input_size=64))
     assert x.shape == (4, 64, 64) and np.isfinite(x).all()
 
 
 def test_default_crop_is_short_side():
     rgb, depth = scene(720, 1280)
-    _, w = prepare_input(rgb, depth, Preprocessing())
+    _, w = tensor_and_window(rgb, depth, Preprocessing())
     assert (w.size, w.x0, w.y0) == (720, 280, 0)
 
 
@@ -81,17 +87,17 @@ def test_errors_are_clear():
     rgb, depth = scene()
     p = Preprocessing()
     with pytest.raises(ValueError, match="needs depth"):
-        prepare_input(rgb, None, p)
+        tensor_and_window(rgb, None, p)
     with pytest.raises(ValueError, match="needs rgb"):
-        prepare_input(None, depth, p)
+        tensor_and_window(None, depth, p)
     with pytest.raises(ValueError, match="no valid pixel"):
-        prepare_input(rgb, np.full((480, 640), np.nan), p)
+        tensor_and_window(rgb, np.full((480, 640), np.nan), p)
     with pytest.raises(ValueError, match=r"\(480, 640\).*\(240, 320\)"):
-        prepare_input(rgb, depth[:240, :320], p)
+        tensor_and_window(rgb, depth[:240, :320], p)
     with pytest.raises(ValueError, match="millimetres"):
-        prepare_input(rgb, (depth * 1000).astype(np.uint16), p)
+        tensor_and_window(rgb, (depth * 1000).astype(np.uint16), p)
     # depth-only models need no rgb
-    x, _ = prepare_input(None, depth, p.replace(channels="d"))
+    x, _ = tensor_and_window(None, depth, p.replace(channels="d"))
     assert x.shape == (1, 224, 224)
 
 
@@ -117,7 +123,7 @@ def test_scene_with_missing_depth(tabletop_dir):
     rgb = cv2.cvtColor(cv2.imread(str(tabletop_dir / "color.png")), cv2.COLOR_BGR2RGB)
     depth = cv2.imread(str(tabletop_dir / "depth.png"), cv2.IMREAD_UNCHANGED) / 1000.0
     assert (depth == 0).mean() > 0.01
-    x, w = prepare_input(rgb, depth, Preprocessing())
+    x, w = tensor_and_window(rgb, depth, Preprocessing())
     assert np.isfinite(x).all() and x.shape == (4, 224, 224)
     assert x[0].min() >= -1 and x[0].max() <= 1 and abs(x[1:].mean()) < 1e-5
 
@@ -125,17 +131,17 @@ def test_scene_with_missing_depth(tabletop_dir):
 def test_normalisation_and_channel_orders():
     rgb, depth = scene(64, 64)
     base = Preprocessing(input_size=64, crop_size=64)
-    x, _ = prepare_input(rgb, depth, base)
+    x, _ = tensor_and_window(rgb, depth, base)
     assert abs(x[0].mean()) < 1e-5 and abs(x[1:].mean()) < 1e-5  # depth, then rgb
     np.testing.assert_allclose(x[1], rgb[..., 0] / 255 - (rgb / 255).mean(), atol=1e-5)
     np.testing.assert_allclose(x[0], depth - depth.mean(), atol=1e-5)
-    xr, _ = prepare_input(rgb, depth, base.replace(channels="rgbd"))
+    xr, _ = tensor_and_window(rgb, depth, base.replace(channels="rgbd"))
     np.testing.assert_allclose(xr[3], x[0])
     np.testing.assert_allclose(xr[:3], x[1:])
-    xn, _ = prepare_input(rgb, depth, base.replace(depth_norm="none", rgb_norm="none"))
+    xn, _ = tensor_and_window(rgb, depth, base.replace(depth_norm="none", rgb_norm="none"))
     np.testing.assert_allclose(xn[0], depth, atol=1e-6)
     far = depth + 5
-    xc, _ = prepare_input(rgb, np.where(np.arange(64) < 32, far, depth).astype(np.float32), base)
+    xc, _ = tensor_and_window(rgb, np.where(np.arange(64) < 32, far, depth).astype(np.float32), base)
     assert xc[0].max() <= 1 and xc[0].min() >= -1  # clipped
     with pytest.raises(ValueError, match="needs depth"):
         stack_channels(None, np.zeros((4, 4, 3)), base)

@@ -72,3 +72,22 @@ def test_tcp_target_keeps_fingertips_above_table(world):
     T = tcp_target(pose, 0.08, prm)
     assert T[2, 3] == pytest.approx(0.06 - prm.grasp_depth, abs=2e-3)
     assert 0 < gripper.opening() <= MAX_OPENING + 1e-6  # parked open
+
+
+def test_the_planners_finger_check_assumes_this_gripper():
+    """The simulated gripper and the camera-aware planners' finger check share one set of
+    dimensions (egagrasp.grasp.gripper): a change of one is a change of both."""
+    import inspect
+
+    from egagrasp.grasp import gripper as dims
+    from egagrasp.sim import gripper as sim
+
+    for name in ("MAX_OPENING", "FINGER_LENGTH", "FINGER_THICKNESS", "PAD_WIDTH",
+                 "TCP_ABOVE_TIPS", "PALM"):
+        assert getattr(sim, name) is getattr(dims, name)
+    prm = sim.GripperParams()
+    check = inspect.signature(dims.finger_clear).parameters
+    assert check["offset"].default == prm.margin / 2  # the pads start 1 cm outside
+    assert check["depth"].default == prm.grasp_depth
+    assert check["thickness"].default == sim.FINGER_THICKNESS
+    assert check["width"].default == sim.PAD_WIDTH

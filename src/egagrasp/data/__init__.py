@@ -1,7 +1,7 @@
 """Datasets (Cornell, Jacquard, Jacquard-format folders), preprocessing, augmentation, splits.
 
 ``open_dataset(kind, root, **options)`` builds a dataset by name; every dataset follows the
-contract of :mod:`egagrasp.data.base`.  :func:`prepare_input` is the one image → network-input
+contract of :mod:`egagrasp.data.base`.  :func:`make_input` is the one frame → network-input
 function of the project (datasets and inference alike).
 """
 
@@ -17,7 +17,7 @@ from egagrasp.data.cornell import CornellDataset, generate_cornell_depth
 from egagrasp.data.folder import FolderDataset
 from egagrasp.data.io import LabelWarning
 from egagrasp.data.jacquard import JacquardDataset
-from egagrasp.data.preprocess import CropWindow, crop_window, gt_centre, prepare_input
+from egagrasp.data.preprocess import CropWindow, crop_window, gt_centre, make_input
 from egagrasp.data.splits import (
     fold_assignment,
     image_split,
@@ -45,6 +45,6 @@ __all__ = [
     "FolderDataset", "GraspDataset", "ImageGraspDataset", "JacquardDataset", "LabelWarning",
     "RawSample", "SampleCache", "apply_affine", "crop_window", "default_cache_dir",
     "fold_assignment", "generate_cornell_depth", "gt_centre", "image_split", "kfold_split",
-    "object_split", "open_dataset", "prepare_input", "random_affine", "split",
+    "make_input", "object_split", "open_dataset", "random_affine", "split",
     "train_val_split",
 ]

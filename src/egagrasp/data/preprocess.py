@@ -1,10 +1,14 @@
-"""Camera image → network input: crop window, resize, hole filling, normalisation, stacking.
+"""Camera frame → network input: crop window or top-down view, holes, normalisation, stacking.
 
-:func:`prepare_input` is the one function every path uses (datasets, evaluation, simulation,
-the real camera), driven by a :class:`~egagrasp.preprocessing.Preprocessing`.  It returns the
-input tensor and the :class:`CropWindow` that produced it; the window's exact 2×3 affine maps
-source pixels to network pixels (``matrix``) and back (``inverse``), so predicted grasps go
-back to the camera image with :func:`egagrasp.grasp.geometry.transform`.
+:func:`make_input` is the one function every path takes from a frame to the network (the
+:class:`~egagrasp.engine.predict.Predictor` — and through it evaluation, the simulator's
+planners and the robot — and the datasets), driven by the model's
+:class:`~egagrasp.preprocessing.Preprocessing`.  It returns a :class:`NetworkInput`: the
+input before normalisation (what a dataset caches), ``tensor()`` (the network input) and
+``to_source(grasps)`` (network pixels → the frame's).  Crop models (``view='crop'``) take a
+:class:`CropWindow`, whose exact 2×3 affine maps source pixels to network pixels (``matrix``)
+and back (``inverse``); camera-aware models (``view='topdown'``) take the whole metric view of
+:func:`egagrasp.topdown.topdown_view`, built with the camera's intrinsics.
 
 Pixel convention (OpenCV's): integer coordinates are pixel *centres*; pixel ``i`` covers
 [i − ½, i + ½).  A square crop of ``size`` source pixels starting at integer column/row
@@ -19,12 +23,16 @@ output resolution → normalise (depth − mean clipped to ±1; rgb/255 − mean
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
 from egagrasp.grasp import geometry
 from egagrasp.preprocessing import Preprocessing
+
+if TYPE_CHECKING:
+    from egagrasp.topdown import TopDownView, Workspace
 
 # ----------------------------------------------------------------------- affine helpers
 
@@ -364,21 +372,120 @@ def to_network_input(rgb: np.ndarray | None, depth: np.ndarray | None,
     return stack_channels(d, c, prep)
 
 
-def prepare_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
-                  centre: tuple[float, float] | None = None) -> tuple[np.ndarray, CropWindow]:
-    """Raw camera image → (network input C×S×S float32, :class:`CropWindow`).
+#: the networks' total stride: a top-down view is padded to a multiple of it
+STRIDE = 32
+
+
+@dataclass(frozen=True)
+class NetworkInput:
+    """One frame as the network sees it, before normalisation, and the way back to the frame.
+
+    Attributes:
+        rgb: H×W×3 uint8 at network pixels, or None (the model takes no colour).
+        depth: H×W float32 at network pixels, or None (an RGB-only model): crop models,
+            metres with holes filled (``fill_holes``); top-down models, the view's height above
+            the support (m).
+        window: crop models: the crop, source pixels → network pixels; top-down models: the
+            identity on the view (side max(H, W)).
+        prep: the preprocessing it was made with.
+        view: the :class:`~egagrasp.topdown.TopDownView` of a top-down model, else None.
+    """
+
+    rgb: np.ndarray | None
+    depth: np.ndarray | None
+    window: CropWindow
+    prep: Preprocessing
+    view: TopDownView | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the input before padding."""
+        if self.view is not None:
+            return self.view.shape
+        a = self.depth if self.depth is not None else self.rgb
+        return int(a.shape[0]), int(a.shape[1])
+
+    def tensor(self) -> np.ndarray:
+        """The network input: normalised, stacked C×H×W float32 (:func:`to_network_input`);
+        a top-down view padded at the bottom and right by edge replication to a multiple of
+        :data:`STRIDE` (the whole view is searched)."""
+        rgb, depth = self.rgb, self.depth
+        if self.view is not None:
+            h, w = self.shape
+            pad = ((0, -(-h // STRIDE) * STRIDE - h), (0, -(-w // STRIDE) * STRIDE - w))
+            depth = np.pad(depth, pad, mode="edge")
+            if needs_rgb(self.prep):
+                if rgb is None:
+                    raise ValueError(f"channels={self.prep.channels!r} needs rgb")
+                rgb = np.pad(rgb, (*pad, (0, 0)), mode="edge")
+        return to_network_input(rgb, depth, self.prep)
+
+    def to_source(self, grasps: np.ndarray) -> np.ndarray:
+        """Grasps (N, 5) in network pixels → source-image pixels: through the crop window's
+        exact inverse, or lifted to the view's height and projected into the camera
+        (:meth:`~egagrasp.topdown.TopDownView.grasps_to_source`)."""
+        if self.view is not None:
+            return self.view.grasps_to_source(grasps)
+        return self.window.to_source(grasps)
+
+
+def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
+               camera: Any = None, workspace: Workspace | None = None, *,
+               window: CropWindow | None = None, depth_is_range: bool = False
+               ) -> NetworkInput:
+    """A camera frame → the network's input and the way back to the frame's pixels: the one
+    path the :class:`~egagrasp.engine.predict.Predictor` and the datasets take.
 
     Args:
         rgb: H×W×3 uint8 RGB, or None for depth-only models.
-        depth: H×W float metres; NaN/0/negative = hole.  None only for RGB-only models.
+        depth: H×W float metres (z-depth, or range with ``depth_is_range``); NaN/0/negative
+            = hole.  None only for RGB-only crop models.
         prep: the model's :class:`~egagrasp.preprocessing.Preprocessing`.
-        centre: crop centre (x, y) in source pixels; default the image centre (required for
-            ``crop='gt'``).
+        camera: top-down models: the intrinsics (:class:`~egagrasp.camera.CameraIntrinsics`
+            or its dict, as camera.json holds it); required.  Crop models ignore it.
+        workspace: top-down models: the :class:`~egagrasp.topdown.Workspace` to search.
+        window: crop models: the crop to take instead of ``prep``'s centre crop (e.g. one
+            centred on the labels, ``crop_window(shape, prep, gt_centre(grasps))``, or a
+            dataset's crop grown by the augmentation margin).
+        depth_is_range: top-down models: ``depth`` holds distances from the camera centre
+            (Cornell's d.tiff), not z-depth.
 
-    Map network-pixel grasps back to the source with ``window.to_source(grasps)``.
+    Returns:
+        a :class:`NetworkInput`: ``.tensor()`` is the network input, ``.to_source(grasps)``
+        maps network-pixel grasps back to the frame.  A dataset caches its ``rgb`` and
+        ``depth`` (augmentation warps them before :func:`to_network_input` normalises).
+
+    Raises:
+        ValueError: what :func:`check_inputs` refuses, no intrinsics for a top-down model, or
+            a frame :func:`~egagrasp.topdown.topdown_view` cannot build a view of.
     """
     rgb, depth = check_inputs(rgb, depth, prep)
-    shape = rgb.shape if rgb is not None else depth.shape
-    window = crop_window(shape, prep, centre)
+    if prep.view == "topdown":
+        return _view_input(rgb, depth, prep, camera, workspace, depth_is_range)
+    if window is None:
+        window = crop_window(rgb.shape if rgb is not None else depth.shape, prep)
     rgb_c, depth_c = crop_inputs(rgb, depth, window, prep)
-    return to_network_input(rgb_c, depth_c, prep), window
+    return NetworkInput(rgb_c, depth_c, window, prep)
+
+
+def _view_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
+                camera: Any, workspace: Workspace | None, depth_is_range: bool
+                ) -> NetworkInput:
+    """Checked inputs of a top-down model → its :class:`NetworkInput` (the whole view)."""
+    # imported at each call (not at the top): ``egagrasp bench camera`` and the tests swap
+    # the reference view builder in as ``egagrasp.topdown.topdown_view``
+    from egagrasp.camera import CameraIntrinsics
+    from egagrasp.topdown import topdown_view
+
+    if depth is None:
+        raise ValueError("a camera-aware (topdown) model needs depth")
+    if camera is None:
+        raise ValueError("this model is camera-aware (view='topdown'): pass the camera "
+                         "intrinsics (camera=…, or --camera camera.json)")
+    k = camera if isinstance(camera, CameraIntrinsics) else CameraIntrinsics.from_dict(
+        dict(camera))
+    view = topdown_view(depth, k, rgb if needs_rgb(prep) else None,
+                        resolution=prep.resolution, depth_is_range=depth_is_range,
+                        workspace=workspace, ground=prep.ground)
+    side = max(view.shape)
+    return NetworkInput(view.rgb, view.height, CropWindow(0, 0, side, side), prep, view)

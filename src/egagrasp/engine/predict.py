@@ -5,10 +5,11 @@
 >>> p = predictor.predict(rgb, depth, top_k=5)
 >>> p.grasps[0]        # x, y (source px), angle (rad), opening, jaw (source px)
 
-Steps: :func:`egagrasp.data.preprocess.prepare_input` (crop window, holes, normalisation, the
-model's own :class:`~egagrasp.preprocessing.Preprocessing`) → the network → the four maps →
-:func:`egagrasp.grasp.postprocess.detect_grasps` → grasps mapped back to the source image
-through the crop window's exact inverse (:func:`egagrasp.grasp.geometry.transform`).
+Steps: :func:`egagrasp.data.preprocess.make_input` (crop window or top-down view, holes,
+normalisation, the model's own :class:`~egagrasp.preprocessing.Preprocessing`: the datasets'
+path too) → the network → the four maps → :func:`egagrasp.grasp.postprocess.detect_grasps` →
+grasps mapped back to the source image (``NetworkInput.to_source``: the crop window's exact
+inverse, or the top-down view's projection into the camera).
 
 The network is any *backend*: a ``torch.nn.Module`` (wrapped by :class:`TorchBackend`) or any
 object with ``__call__(x) -> (quality, cos, sin, width)`` taking a float32 NumPy array
@@ -24,22 +25,14 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
-from egagrasp.data import checks
-from egagrasp.data.preprocess import (
-    CropWindow,
-    check_inputs,
-    crop_inputs,
-    crop_window,
-    to_network_input,
-)
-from egagrasp.errors import DatasetError
+from egagrasp.data.frames import read_frame  # the frame files' reader, for callers
+from egagrasp.data.preprocess import CropWindow, NetworkInput, crop_window, make_input
 from egagrasp.grasp import geometry
+from egagrasp.grasp.gripper import widen_until_clear
 from egagrasp.grasp.postprocess import detect_grasps
 from egagrasp.preprocessing import Preprocessing
 
@@ -161,7 +154,7 @@ def _map(m: Any, name: str, size: int | tuple[int, int]) -> np.ndarray:
 
 
 def _check_image(value: Any, name: str, kind: str) -> np.ndarray | None:
-    """Shape/dtype checks with the argument's name (prepare_input converts the rest)."""
+    """Shape/dtype checks with the argument's name (make_input converts the rest)."""
     if value is None:
         return None
     if not isinstance(value, np.ndarray):
@@ -195,8 +188,9 @@ class Predictor:
         preprocessing: overrides ``model.preprocessing`` (required when the model has none).
         optimize: use ``egagrasp.models.optimize_for_inference`` when available.
         collision_check: camera-aware models only: refuse grasps whose fingers would land on
-            something (:func:`egagrasp.topdown.finger_clear`) — opened wider first
-            (:func:`egagrasp.topdown.widen_until_clear`) — and rank the next peaks instead.
+            something (:func:`egagrasp.grasp.gripper.finger_clear`) — opened wider first
+            (:func:`egagrasp.grasp.gripper.widen_until_clear`) — and rank the next peaks
+            instead.
             Off by default for detection (it lowers the rectangle metric: a grasp that is right
             by the labels may leave no room for the fingers); the grasp planners of the
             simulator and the robot turn it on per call (model card).
@@ -288,19 +282,16 @@ class Predictor:
         t0 = time.perf_counter()
         rgb = _check_image(rgb, "rgb", "rgb")
         depth = _check_image(depth, "depth", "depth")
-        rgb, depth = check_inputs(rgb, depth, prep)
         if prep.view == "topdown":
             check = self.collision_check if collision_check is None else bool(collision_check)
-            return self._predict_topdown(rgb, depth, int(top_k), camera, workspace,
-                                         depth_is_range, t0, check)
-        shape = rgb.shape if rgb is not None else depth.shape
-        if window is None:
-            window = crop_window(shape, prep)
-        elif not isinstance(window, CropWindow) or window.output != prep.input_size:
+            inp = make_input(rgb, depth, prep, camera, workspace, depth_is_range=depth_is_range)
+            return self._predict_topdown(inp, int(top_k), t0, check)
+        if window is not None and (not isinstance(window, CropWindow)
+                                   or window.output != prep.input_size):
             raise ValueError(f"window must be a CropWindow with output {prep.input_size}, got "
                              f"{window!r}")
-        rgb_c, depth_c = crop_inputs(rgb, depth, window, prep)
-        x = to_network_input(rgb_c, depth_c, prep)[None]
+        inp = make_input(rgb, depth, prep, window=window)
+        x = inp.tensor()[None]
         t1 = time.perf_counter()
         q, c, s, w = self._run_backend(x)
         t2 = time.perf_counter()
@@ -309,11 +300,11 @@ class Predictor:
                                               (w, "width"))]
         det = detect_grasps(*maps, width_scale=prep.width_scale, top_k=int(top_k),
                             **self.postprocess)
-        grasps = geometry.transform(det.grasps, window.inverse)
+        grasps = inp.to_source(det.grasps)
         t3 = time.perf_counter()
         return Prediction(
             grasps=grasps, grasps_net=det.grasps, scores=det.scores,
-            quality=maps[0], cos=maps[1], sin=maps[2], width=maps[3], window=window,
+            quality=maps[0], cos=maps[1], sin=maps[2], width=maps[3], window=inp.window,
             width_scale=float(prep.width_scale), ms_preprocess=1000 * (t1 - t0),
             ms_network=1000 * (t2 - t1), ms_postprocess=1000 * (t3 - t2))
 
@@ -328,23 +319,10 @@ class Predictor:
                              f"got {type(out).__name__}") from None
         return q, c, s, w
 
-    def _predict_topdown(self, rgb, depth, top_k, camera, workspace, depth_is_range, t0,
+    def _predict_topdown(self, inp: NetworkInput, top_k: int, t0: float,
                          collision_check: bool = False) -> Prediction:
-        from egagrasp.camera import CameraIntrinsics
-        from egagrasp.topdown import topdown_view
-
-        prep = self.preprocessing
-        if depth is None:
-            raise ValueError("a camera-aware (topdown) model needs depth")
-        if camera is None:
-            raise ValueError("this model is camera-aware (view='topdown'): pass the camera "
-                             "intrinsics (camera=…, or --camera camera.json)")
-        k = camera if isinstance(camera, CameraIntrinsics) else CameraIntrinsics.from_dict(
-            dict(camera))
-        view = topdown_view(depth, k, rgb if needs_rgb_input(prep) else None,
-                            resolution=prep.resolution, depth_is_range=depth_is_range,
-                            workspace=workspace, ground=prep.ground)
-        x, (h, w) = topdown_input(view, prep)
+        prep, view = self.preprocessing, inp.view
+        x, (h, w) = inp.tensor(), inp.shape
         t1 = time.perf_counter()
         q, c, s, wd = self._run_backend(x[None])
         t2 = time.perf_counter()
@@ -359,8 +337,6 @@ class Predictor:
         if collision_check:  # rank more peaks: some are refused by the finger check
             det = detect_grasps(*maps, width_scale=prep.width_scale, top_k=max(4 * top_k, 20),
                                 **options)
-            from egagrasp.topdown import widen_until_clear
-
             # a grasp whose fingers land on something opens wider first (up to the widest
             # opening the width map can say), then the next peaks are ranked
             widened, clear = widen_until_clear(view, det.grasps, float(prep.width_scale))
@@ -369,13 +345,12 @@ class Predictor:
                                scores=det.scores[keep])
         else:
             det = detect_grasps(*maps, width_scale=prep.width_scale, top_k=top_k, **options)
-        grasps = view.grasps_to_source(det.grasps)
+        grasps = inp.to_source(det.grasps)
         t3 = time.perf_counter()
-        side = max(h, w)
         return Prediction(
             grasps=grasps, grasps_net=det.grasps, scores=det.scores,
             quality=maps[0], cos=maps[1], sin=maps[2], width=maps[3],
-            window=CropWindow(0, 0, side, side), width_scale=float(prep.width_scale),
+            window=inp.window, width_scale=float(prep.width_scale),
             ms_preprocess=1000 * (t1 - t0), ms_network=1000 * (t2 - t1),
             ms_postprocess=1000 * (t3 - t2), view=view)
 
@@ -398,28 +373,6 @@ def camera_kwargs(predictor: Any, intrinsics: Any, workspace: Any = None,
     return out
 
 
-#: the networks' total stride: top-down canvases are padded to a multiple of it
-STRIDE = 32
-
-
-def needs_rgb_input(prep: Preprocessing) -> bool:
-    return "rgb" in prep.channels
-
-
-def topdown_input(view: Any, prep: Preprocessing) -> tuple[np.ndarray, tuple[int, int]]:
-    """A rendered top-down view → (network input C×H'×W' padded to :data:`STRIDE`, (H, W))."""
-    h, w = view.shape
-    hp, wp = -(-h // STRIDE) * STRIDE, -(-w // STRIDE) * STRIDE
-    pad = ((0, hp - h), (0, wp - w))
-    height = np.pad(view.height, pad, mode="edge")
-    rgb = None
-    if needs_rgb_input(prep):
-        if view.rgb is None:
-            raise ValueError(f"channels={prep.channels!r} needs rgb")
-        rgb = np.pad(view.rgb, (*pad, (0, 0)), mode="edge")
-    return to_network_input(rgb, height, prep), (h, w)
-
-
 def _is_torch_module(obj: Any) -> bool:
     try:
         from torch import nn
@@ -435,103 +388,3 @@ def load_model(path: str | os.PathLike, model: str | None = None, **options: Any
     from egagrasp.models import open_model
 
     return open_model(path, model=model, **options)
-
-
-# ----------------------------------------------------------------------------- files
-
-
-def _read_rgb(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"cannot read RGB image {path}: no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise DatasetError(f"cannot read RGB image {path}: not an image OpenCV can decode "
-                           "(PNG or JPEG expected)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def _read_depth_array(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise DatasetError(f"cannot read depth image {path}: no such file")
-    arr = None
-    if path.suffix.lower() == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"cannot read depth image {path}: not a NumPy .npy array "
-                               f"({exc})") from exc
-        if arr.dtype.kind not in "uif":
-            raise DatasetError(f"depth image {path} has unsupported type {arr.dtype}")
-    elif path.suffix.lower() in (".tif", ".tiff"):
-        try:
-            import tifffile
-
-            arr = tifffile.imread(str(path))
-        except Exception:  # codec missing (LZW without imagecodecs) or not a TIFF: try OpenCV
-            arr = None
-    if arr is None:
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if arr is None:
-        raise DatasetError(f"cannot read depth image {path}: expected a float TIFF (metres), "
-                           "a 16-bit PNG (millimetres) or a .npy (uint16 mm or float m)")
-    arr = np.squeeze(np.asarray(arr))
-    if arr.ndim != 2:
-        raise DatasetError(f"depth image {path} must have one channel, got shape {arr.shape}")
-    return arr
-
-
-def read_camera(path: str | os.PathLike) -> dict[str, Any]:
-    """Intrinsics JSON (``fx, fy, cx, cy``, optional ``width, height, depth_scale``) → dict."""
-    from egagrasp.data.frames import read_camera_dict
-
-    return read_camera_dict(path)
-
-
-def read_frame(rgb_path: str | os.PathLike | None, depth_path: str | os.PathLike | None,
-               camera_json: str | os.PathLike | None = None
-               ) -> tuple[np.ndarray | None, np.ndarray | None, dict[str, Any] | None]:
-    """Read one RGB-D frame from files → (rgb, depth_m, intrinsics).
-
-    Args:
-        rgb_path: PNG/JPEG colour image (None: no RGB).
-        depth_path: float TIFF in metres, or integer (uint16) PNG/TIFF in depth units scaled
-            by the camera file's ``depth_scale`` (default 0.001: millimetres).  None: no depth.
-        camera_json: intrinsics JSON (``fx, fy, cx, cy`` px, optional ``width``, ``height``,
-            ``depth_scale``); returned as a dict, None when not given.
-
-    Returns:
-        rgb H×W×3 uint8 (RGB order) or None; depth H×W float32 metres with holes (0, negative,
-        non-finite) as NaN, or None; the intrinsics dict or None.
-
-    Raises:
-        DatasetError: a file is missing or unreadable, or the sizes disagree (the message
-            names the file); :class:`~egagrasp.data.checks.InputError` (a DatasetError) for
-            the frame checks every entry point shares: 8-bit or millimetre depth, no valid
-            depth pixel, intrinsics implausible for the image (principal point outside it,
-            focal lengths outside 0.2–5× its longer side).
-    """
-    camera = read_camera(camera_json) if camera_json is not None else None
-    rgb = _read_rgb(Path(rgb_path)) if rgb_path is not None else None
-    depth = None
-    if depth_path is not None:
-        path = Path(depth_path)
-        raw = _read_depth_array(path)
-        # the checks every entry point shares (egagrasp.data.checks): 16-bit or float,
-        # metres, a valid pixel, a plausible median
-        scale = None if raw.dtype.kind == "f" else (camera or {}).get("depth_scale") or 0.001
-        where = f"depth_scale of camera file {camera_json}" if camera_json is not None else \
-            "depth_scale (default 0.001)"
-        depth = checks.depth_to_metres(raw, scale, f"depth image {path}", scale_name=where,
-                                       path=path, scale_range=(0.0, 10.0))
-        depth = checks.check_depth(depth, f"depth image {path}", path=path, fix=(
-            "write float depth in metres, or a 16-bit PNG in units of camera.json's "
-            "depth_scale"))
-    if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape:
-        raise DatasetError(f"{rgb_path} is {rgb.shape[1]}×{rgb.shape[0]} but {depth_path} is "
-                           f"{depth.shape[1]}×{depth.shape[0]}: register the depth to the "
-                           "colour image first")
-    if camera is not None and (rgb is not None or depth is not None):  # width/height too
-        h, w = rgb.shape[:2] if rgb is not None else depth.shape
-        checks.check_intrinsics(camera, w, h, owner=f"camera file {camera_json}",
-                                key=f"camera file {camera_json}: {{}}", path=camera_json)
-    return rgb, depth, camera

@@ -3,7 +3,8 @@
 pybullet_data has no Robotiq model, and its Franka Panda hand opens only 0.08 m, so the
 stand-in is built from boxes with ``createMultiBody``: a palm and two prismatic fingers,
 opening 0–0.14 m like the 2F-140, 60 mm long fingers with 24 mm wide pads, closing with a
-bounded force (default 40 N per finger; the 2F-140 grips with 10–125 N).  It floats: a fixed
+bounded force (default 40 N per finger; the 2F-140 grips with 10–125 N); the dimensions are
+:mod:`egagrasp.grasp.gripper`'s, shared with the planners' finger check.  It floats: a fixed
 constraint drives its base (no arm, so no reachability or arm collisions are simulated).
 
 Gripper frame (as :mod:`egagrasp.camera`): origin = TCP, between the finger pads 15 mm above
@@ -28,15 +29,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from egagrasp.camera import GraspPose
+from egagrasp.grasp.gripper import (  # the dimensions the planners' finger check assumes
+    FINGER_LENGTH,
+    FINGER_THICKNESS,
+    GRASP_DEPTH,
+    MAX_OPENING,
+    OPEN_MARGIN,
+    PAD_WIDTH,
+    PALM,
+    TCP_ABOVE_TIPS,
+)
 
 from .world import TABLE_Z, World, matrix_to_quat
 
-MAX_OPENING = 0.14
-FINGER_LENGTH = 0.06
-FINGER_THICKNESS = 0.012
-PAD_WIDTH = 0.024
-TCP_ABOVE_TIPS = 0.015
-PALM = (0.09, 0.025, 0.02)  # half extents (m)
 PARK = (3.0, 3.0, 1.0)
 
 REASONS = ("success", "no_grasp", "collision_on_approach", "missed", "slipped")
@@ -49,9 +54,9 @@ class GripperParams:
     force: float = 40.0  # N per finger
     close_speed: float = 0.1  # m/s per finger
     close_time: float = 0.35  # s
-    margin: float = 0.02  # m added to the planned width (1 cm each side)
+    margin: float = 2 * OPEN_MARGIN  # m added to the planned width (1 cm each side)
     min_opening: float = 0.03  # m
-    grasp_depth: float = 0.02  # m the TCP goes beyond the observed surface
+    grasp_depth: float = GRASP_DEPTH  # m the TCP goes beyond the observed surface
     min_tip_depth: float = 0.015  # m of finger below the surface for a stopped approach
     table_clearance: float = 0.003  # m the fingertips keep above the table
     pregrasp: float = 0.10  # m
