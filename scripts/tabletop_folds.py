@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -42,6 +41,19 @@ def score(weights: str, frame, labels: np.ndarray) -> list[bool]:
     return out
 
 
+def fine_tune(data: Path, run: Path):
+    """``egagrasp train --init ggcnn2-dr --folds 1`` on the frames in ``data``, through the
+    Python API: the options not given take the few-shot recipe (egagrasp.engine.recipe),
+    as on the command line; an interrupted run is resumed."""
+    from egagrasp.engine.config import TrainConfig
+    from egagrasp.engine.train import resume_config, train
+
+    if (run / "last.pt").is_file():
+        return train(resume_config(run))
+    return train(TrainConfig(dataset="folder", root=str(data), init="ggcnn2-dr", folds=1,
+                             out=str(run), progress=False, tensorboard=False))
+
+
 def main(frames: str, work: str) -> int:
     from egagrasp.data.frames import find_frames
 
@@ -64,10 +76,9 @@ def main(frames: str, work: str) -> int:
         copy.write_grasps(labels[train_sel])
         copy.write_sidecar({"labels": "partial", "source": "scripts/tabletop_folds.py"})
         run = work_p / name / "run"
-        if not (run / "results.json").is_file():
-            subprocess.run(["egagrasp", "train", "--dataset", "folder", "--root", str(data),
-                            "--init", "ggcnn2-dr", "--folds", "1", "--out", str(run),
-                            "--no-progress", "--no-tensorboard"], check=True)
+        if not (run / "results.json").is_file() and fine_tune(data, run).interrupted:
+            print(f"{name}: stopped; rerun the same command to continue")
+            return 130
         test = labels[~train_sel]
         before = score("ggcnn2-dr", frame, test)
         after = score(str(run / "best.pt"), frame, test)

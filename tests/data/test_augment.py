@@ -160,3 +160,22 @@ def test_colour_jitter_keeps_grey_grey_and_changes_colour_within_its_bounds():
     m = img.astype(float).mean()
     for o in out:
         assert 0.6 * 0.9 * m - 8 <= o.astype(float).mean() <= min(255, 1.4 * 1.4 * 1.1 * m)
+
+
+def test_the_training_crop_options_are_augmentation_options_and_checked():
+    """``crop_anywhere``, ``colour_dropout`` and ``colour_jitter`` are :class:`Augmentation`
+    fields (issue 25: no longer preprocessing); out-of-range values fail with their name."""
+    from egagrasp.data.augment import LEGACY_EXTRA_KEYS, split_legacy_extra
+
+    aug = Augmentation(crop_anywhere=1, colour_dropout=0.25, colour_jitter=2)
+    assert (aug.crop_anywhere, aug.colour_dropout, aug.colour_jitter) == (1.0, 0.25, 2.0)
+    assert {k: aug.to_dict()[k] for k in LEGACY_EXTRA_KEYS} == {
+        "crop_anywhere": 1.0, "colour_dropout": 0.25, "colour_jitter": 2.0}
+    assert Augmentation() == Augmentation(crop_anywhere=0.0, colour_dropout=0, colour_jitter=0)
+    for bad in ({"crop_anywhere": 1.5}, {"colour_dropout": -0.1}, {"colour_jitter": -1},
+                {"crop_anywhere": True}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            Augmentation(**bad)
+    # how files written before the move are read
+    kept, moved = split_legacy_extra({"crop_anywhere": 0.5, "colour_jitter": 1.0, "other": 3})
+    assert kept == {"other": 3} and moved == {"crop_anywhere": 0.5, "colour_jitter": 1.0}

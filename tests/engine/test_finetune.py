@@ -16,7 +16,8 @@ from egagrasp.data import open_dataset
 from egagrasp.engine.config import ConfigError, TrainConfig
 from egagrasp.engine.evaluate import evaluate
 from egagrasp.engine.finetune import FEW_SHOT_DEFAULTS, cross_validate, summary_lines
-from egagrasp.engine.train import encoder_parameters, init_config, split_indices, train
+from egagrasp.engine.recipe import init_config
+from egagrasp.engine.train import split_indices, train
 from egagrasp.grasp.metric import mcnemar_exact
 from egagrasp.models.registry import available
 from egagrasp.preprocessing import Preprocessing
@@ -25,12 +26,17 @@ from egagrasp.preprocessing import Preprocessing
 @pytest.mark.parametrize("name", available())
 def test_every_model_has_an_encoder_before_its_first_upsampling(name):
     net = models.build(name, in_channels=1)
-    enc = encoder_parameters(net)
+    enc = net.encoder_parameters()
     ids = {id(p) for p in enc}
     n_all = sum(1 for _ in net.parameters())
     assert 0 < len(enc) < n_all
     # the parameters registered last (an output head) are never encoder
     assert id(list(net.parameters())[-1]) not in ids
+    # the freeze is the model's: exactly the encoder stops learning, and learns again
+    net.freeze_encoder(True)
+    assert {id(p) for p in net.parameters() if not p.requires_grad} == ids
+    net.freeze_encoder(False)
+    assert all(p.requires_grad for p in net.parameters())
 
 
 def test_init_config_takes_the_checkpoints_model_and_preprocessing():
@@ -62,7 +68,7 @@ def test_frozen_encoder_stays_the_init_weights_and_the_rest_learns(cornell_root,
     after = models.load(res.best_checkpoint)
     assert after.preprocessing == start.preprocessing
     enc = {n for n, p in start.named_parameters()
-           if id(p) in {id(q) for q in encoder_parameters(start)}}
+           if id(p) in {id(q) for q in start.encoder_parameters()}}
     sa, sb = dict(start.named_parameters()), dict(after.named_parameters())
     assert enc and all(torch.equal(sa[n], sb[n]) for n in enc)
     assert any(not torch.equal(sa[n], sb[n]) for n in sa if n not in enc)
@@ -159,12 +165,12 @@ def test_bench_finetune_trains_on_exactly_n_frames(tmp_path, tabletop_dir):
 def test_few_shot_defaults_cut_half_the_crops_anywhere_and_keep_the_models_preprocessing(
         cornell_root, tmp_path):
     """Issue 23: a fine-tune's crops are cut anywhere in the view half the time (the CLI's
-    default, ``--crop-anywhere`` changes it); only that training-only key of ``extra`` is
-    taken from the options — the rest of the preprocessing stays the starting model's."""
+    default, ``--crop-anywhere`` changes it); that augmentation option is the run's
+    (``augment_options``, issue 25), and the preprocessing stays the starting model's."""
     import argparse
 
     from egagrasp.cli.train_cmd import add_parser, config_from_args
-    from egagrasp.engine.finetune import FEW_SHOT_EXTRA
+    from egagrasp.engine.recipe import FEW_SHOT_AUGMENT
 
     parser = argparse.ArgumentParser()
     add_parser(parser.add_subparsers())
@@ -172,16 +178,18 @@ def test_few_shot_defaults_cut_half_the_crops_anywhere_and_keep_the_models_prepr
             str(cornell_root), "--out", str(tmp_path / "x")]
     net = models.load("ggcnn2-dr")
     cfg = config_from_args(parser.parse_args(base))
-    assert cfg.preprocessing["extra"] == {"crop_anywhere": FEW_SHOT_EXTRA["crop_anywhere"]}
+    assert cfg.augment_options == {"crop_anywhere": FEW_SHOT_AUGMENT["crop_anywhere"]}
     prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    assert prep.replace(extra={}) == net.preprocessing
+    assert prep == net.preprocessing
     cfg = config_from_args(parser.parse_args(base + ["--crop-anywhere", "0"]))
-    assert cfg.preprocessing["extra"] == {"crop_anywhere": 0.0}
-    # a preprocessing option that changes how the model runs is not taken from the options
+    assert cfg.augment_options == {"crop_anywhere": 0.0}
+    # a preprocessing option that changes how the model runs is not taken from the options;
+    # an augmentation option given the earlier way (in ``extra``) is read as one
     cfg = init_config(TrainConfig(init="ggcnn2-dr", preprocessing={
         "resolution": 0.005, "extra": {"crop_anywhere": 0.25, "unknown_key": 1}}))
     assert cfg.preprocessing["resolution"] == net.preprocessing.resolution
-    assert cfg.preprocessing["extra"] == {"crop_anywhere": 0.25}
+    assert cfg.preprocessing["extra"] == {}
+    assert cfg.augment_options == {"crop_anywhere": 0.25}
     with pytest.raises(ConfigError, match="crop-anywhere"):
         config_from_args(parser.parse_args(base + ["--crop-anywhere", "1.5"]))
 

@@ -20,7 +20,6 @@ import pytest
 from egagrasp import models
 from egagrasp.data import open_dataset
 from egagrasp.data.preprocess import affine_invert
-from egagrasp.preprocessing import Preprocessing
 from egagrasp.topdown import topdown_view
 
 #: labels written by hand for the real tabletop frame (source px: x, y, angle rad, opening,
@@ -51,10 +50,11 @@ def test_a_fine_tunes_training_crops_cover_the_view_its_model_searches(cornell_r
     footprints of 300 training crops (each crop's square carried back into the view through
     its own affine) cover ≥ 90 % of the view the prediction path searches (``allowed``).
     Crops cut only around the labels (before issue 23) covered 21 % of the first."""
+    from egagrasp.engine.datasets import open_datasets
+
     cfg = _few_shot_config(cornell_root, tmp_path / "x")
-    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    ds = open_dataset("cornell", cornell_root, prep=prep, augment=cfg.augment_resolved,
-                      cache_dir=tmp_path / "cache")
+    # the training set the trainer opens for this config (its augmentation options included)
+    prep, ds, _ = open_datasets(cfg.replace(cache_dir=str(tmp_path / "cache")))
     s = prep.input_size
     square = np.array([[0, 0], [s - 1, 0], [s - 1, s - 1], [0, s - 1]], np.float64)
     for i in (0, 7):
@@ -138,10 +138,11 @@ def test_a_fine_tune_overfits_a_handful_of_real_frames(samples, tmp_path, monkey
     ds = open_dataset("folder", root, prep=models.load("ggcnn2-dr").preprocessing)
     assert [hit for hit, _ in _top1("ggcnn2-dr", ds)] == [False, False, False]
     # the fine-tune runs as the model it came from (the crops it trained on are in its
-    # config, not in its preprocessing)
+    # config's augmentation options, not in its preprocessing)
     tuned = models.load(out / "best.pt")
     assert tuned.preprocessing == models.load("ggcnn2-dr").preprocessing
-    assert tuned.meta["config"]["preprocessing"]["extra"] == {"crop_anywhere": 0.5}
+    assert tuned.meta["config"]["augment_options"] == {"crop_anywhere": 0.5}
+    assert tuned.meta["config"]["preprocessing"]["extra"] == {}
     after = _top1(out / "best.pt", ds)
     assert all(hit for hit, _ in after), after
     assert all(d < 0.5 for _, d in after), after
@@ -199,10 +200,12 @@ def test_crops_anywhere_are_cut_only_where_the_labels_say_something_everywhere(
     tried = write_frame(tmp_path / "tried", rgb, depth, k)
     tried.write_grasps(TABLETOP_LABELS[:1])
     tried.write_sidecar({"labels": "partial", "source": "robot"})
-    prep = models.load("ggcnn2-dr").preprocessing.replace(extra={"crop_anywhere": 1.0})
+    from egagrasp.data.augment import Augmentation
+
+    prep = models.load("ggcnn2-dr").preprocessing
     for name, want_empty in (("full", True), ("tried", False)):
-        ds = open_dataset("folder", tmp_path / name, prep=prep, augment=True,
-                          cache_dir=tmp_path / "cache")
+        ds = open_dataset("folder", tmp_path / name, prep=prep,
+                          augment=Augmentation(crop_anywhere=1.0), cache_dir=tmp_path / "cache")
         assert ds.items[0].partial is (name == "tried")
         empty = sum(float(ds.sample(0, np.random.default_rng(r))["quality"].sum()) == 0
                     for r in range(20))

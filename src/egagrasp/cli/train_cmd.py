@@ -128,30 +128,27 @@ def config_from_args(args: argparse.Namespace):
     if getattr(args, "crop_anywhere", None) is not None:
         if not 0.0 <= args.crop_anywhere <= 1.0:
             raise ConfigError(f"--crop-anywhere must be in [0, 1], got {args.crop_anywhere}")
-        pre = dict(overrides.get("preprocessing") or base.get("preprocessing") or {})
-        pre["extra"] = {**(pre.get("extra") or {}), "crop_anywhere": args.crop_anywhere}
-        overrides["preprocessing"] = pre
+        overrides["augment_options"] = {**(overrides.get("augment_options") or {}),
+                                        "crop_anywhere": args.crop_anywhere}
     if args.resume:
         overrides["resume"] = args.resume
     elif "out" not in base and args.out is None:
         raise ConfigError("--out RUN_DIR is required (the folder for checkpoints and logs)")
     cfg = TrainConfig.from_dict(base, **overrides)
     if cfg.init is not None and not args.resume:
-        from egagrasp.engine.finetune import few_shot_config, few_shot_lr, training_frames
-        from egagrasp.engine.train import init_config
+        # the options not given take the few-shot recipe (engine.recipe: the same for
+        # train(TrainConfig(init=...)) from Python)
+        from egagrasp.engine.recipe import init_config, with_few_shot_lr
 
-        given = set(base) | {k for k, v in overrides.items() if v is not None}
-        cfg = few_shot_config(cfg, given)
-        wanted = cfg.model if "model" in given else None
+        wanted = cfg.model if "model" in base or overrides.get("model") is not None else None
         cfg = init_config(cfg)
         if wanted is not None and wanted != cfg.model:
             raise ConfigError(f"--init {cfg.init} is a {cfg.model}; it cannot fine-tune into "
                               f"a {wanted} (leave --model out)")
         # the learning rate follows the number of frames the fine-tune trains on (each fold
-        # of a cross-validation its own: see _cross_validate)
-        args.lr_by_frames = "lr" not in given
-        if args.lr_by_frames and getattr(args, "cross_validate", None) is None:
-            cfg = cfg.replace(lr=few_shot_lr(training_frames(cfg)))
+        # of a cross-validation its own: cross_validate does it for an unset lr)
+        if getattr(args, "cross_validate", None) is None:
+            cfg = with_few_shot_lr(cfg)
     return cfg
 
 
@@ -200,8 +197,7 @@ def _cross_validate(args: argparse.Namespace) -> int:
     if cfg.init is None:
         raise ConfigError("--cross-validate evaluates a fine-tune: give --init WEIGHTS")
     report = cross_validate(cfg, args.cross_validate, final=args.final,
-                            train_frames=args.train_frames, score_train=args.score_train,
-                            lr_by_frames=getattr(args, "lr_by_frames", False))
+                            train_frames=args.train_frames, score_train=args.score_train)
     if report.get("interrupted"):
         print(f"stopped after {report['folds_done']} fold(s); rerun the same command to "
               "continue")

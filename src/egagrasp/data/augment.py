@@ -11,13 +11,21 @@ shown part is moved at random but kept inside the crop (shifts up to ±(1 − z)
 ``quarter`` = a random multiple of 90° (the reference), ``any`` = uniform in [−180°, 180°),
 ``none``.  An arbitrary rotation shows the crop's corners' surroundings, so the datasets keep
 a margin of √2 around the crop for it (see :mod:`egagrasp.data.cache`).
+
+The camera-aware (top-down) datasets cut their training crops themselves (any rotation, ±15 %
+scale) and read three more options of :class:`Augmentation`: ``crop_anywhere``,
+``colour_dropout`` and ``colour_jitter``.  They are training options, not preprocessing: a
+training config holds them (``TrainConfig.augment_options``) and no checkpoint records them.
+Files written before they moved here carry them in ``Preprocessing.extra``;
+:func:`split_legacy_extra` takes them out where such files are read.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -29,11 +37,22 @@ Rotation = Literal["quarter", "any", "none"]
 
 @dataclass(frozen=True)
 class Augmentation:
-    """Augmentation options (defaults: the reference's 90° rotations and [0.5, 1] zoom)."""
+    """Augmentation options (defaults: the reference's 90° rotations and [0.5, 1] zoom).
+
+    ``rotation``, ``zoom``, ``translate``: the image-space affine (module doc).  The top-down
+    datasets' crops instead read ``crop_anywhere`` (the share of crops centred anywhere in the
+    view rather than on a label: the network searches whole views at run time),
+    ``colour_dropout`` (the probability that the colour is replaced by grey, so an RGB-D
+    model also grasps from depth alone) and ``colour_jitter`` (the strength of
+    :func:`colour_jitter` applied to every training crop; 0 = off).
+    """
 
     rotation: Rotation = "quarter"
     zoom: tuple[float, float] = (0.5, 1.0)
     translate: bool = True
+    crop_anywhere: float = 0.0
+    colour_dropout: float = 0.0
+    colour_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         if self.rotation not in ("quarter", "any", "none"):
@@ -41,6 +60,14 @@ class Augmentation:
         lo, hi = self.zoom
         if not 0 < lo <= hi <= 1:
             raise ValueError(f"zoom must satisfy 0 < min <= max <= 1, got {self.zoom}")
+        object.__setattr__(self, "zoom", (float(lo), float(hi)))
+        for name, high in (("crop_anywhere", 1.0), ("colour_dropout", 1.0),
+                           ("colour_jitter", math.inf)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not 0 <= value <= high:
+                raise ValueError(f"{name} must be a number in [0, {high:g}], got {value!r}")
+            object.__setattr__(self, name, float(value))
 
     @property
     def margin(self) -> float:
@@ -48,7 +75,21 @@ class Augmentation:
         return math.sqrt(2.0) if self.rotation == "any" else 1.0
 
     def to_dict(self) -> dict:
-        return {"rotation": self.rotation, "zoom": list(self.zoom), "translate": self.translate}
+        return {"rotation": self.rotation, "zoom": list(self.zoom), "translate": self.translate,
+                "crop_anywhere": self.crop_anywhere, "colour_dropout": self.colour_dropout,
+                "colour_jitter": self.colour_jitter}
+
+
+#: the :class:`Augmentation` options that earlier files keep in ``Preprocessing.extra``
+LEGACY_EXTRA_KEYS = ("crop_anywhere", "colour_dropout", "colour_jitter")
+
+
+def split_legacy_extra(extra: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(``extra`` without the augmentation keys, those keys): how a config or checkpoint
+    written before the keys moved to :class:`Augmentation` is read."""
+    kept = {k: v for k, v in extra.items() if k not in LEGACY_EXTRA_KEYS}
+    moved = {k: v for k, v in extra.items() if k in LEGACY_EXTRA_KEYS}
+    return kept, moved
 
 
 def view_affine(size: int, angle: float = 0.0, zoom: float = 1.0,

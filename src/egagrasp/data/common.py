@@ -32,10 +32,9 @@ from egagrasp.data.cache import SampleCache
 from egagrasp.data.preprocess import (
     CropWindow,
     affine_compose,
-    check_inputs,
-    crop_inputs,
     crop_window,
     gt_centre,
+    make_input,
     needs_depth,
     needs_rgb,
     to_network_input,
@@ -290,17 +289,18 @@ class ImageGraspDataset(GraspDataset):
                                                             ("depth", needs_depth(self.prep)))
                                      if need))
         try:
-            rgb, depth = check_inputs(raw.rgb if needs_rgb(self.prep) else None,
-                                      raw.depth if needs_depth(self.prep) else None, self.prep)
-            rgb_c, depth_c = crop_inputs(rgb, depth, self.context_window(i), self.prep)
+            # the inference path's input at the context window, before normalisation
+            inp = make_input(raw.rgb if needs_rgb(self.prep) else None,
+                             raw.depth if needs_depth(self.prep) else None, self.prep,
+                             window=self.context_window(i))
         except ValueError as exc:
             files = ", ".join(str(p) for p in (it.rgb, it.depth or it.pcd) if p is not None)
             raise DatasetError(f"item {it.item_id} ({files}): {exc}") from exc
         arrays = {}
-        if rgb_c is not None:
-            arrays["rgb"] = rgb_c
-        if depth_c is not None:
-            arrays["depth"] = depth_c
+        if inp.rgb is not None:
+            arrays["rgb"] = inp.rgb
+        if inp.depth is not None:
+            arrays["depth"] = inp.depth
         return arrays
 
     def arrays(self, i: int) -> dict[str, np.ndarray]:
@@ -398,18 +398,16 @@ class ImageGraspDataset(GraspDataset):
         return np.asarray(self.arrays(i)["grasps"], dtype=np.float64).reshape(-1, 5)
 
     def _build_topdown(self, i: int) -> dict[str, np.ndarray]:
-        from egagrasp.topdown import range_to_z, topdown_view
+        from egagrasp.topdown import range_to_z
 
         it = self.items[i]
         raw = self.load_raw(i)
         k = self.camera(i)
         if raw.depth is None:
             raise DatasetError(f"item {it.item_id}: the top-down view needs depth")
-        try:
-            view = topdown_view(raw.depth, k, raw.rgb if needs_rgb(self.prep) else None,
-                                resolution=self.prep.resolution,
-                                depth_is_range=self.depth_is_range,
-                                rng=np.random.default_rng(0), ground=self.prep.ground)
+        try:  # the view exactly as the inference path builds it (the support fit's seed: 0)
+            view = make_input(raw.rgb if needs_rgb(self.prep) else None, raw.depth, self.prep,
+                              k, depth_is_range=self.depth_is_range).view
         except ValueError as exc:
             raise DatasetError(f"item {it.item_id} ({it.depth or it.pcd}): {exc}") from exc
         z = range_to_z(raw.depth, view.intrinsics) if self.depth_is_range else raw.depth
@@ -428,12 +426,12 @@ class ImageGraspDataset(GraspDataset):
                       ) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray, np.ndarray]:
         """Top-down crop: around the labels (evaluation) or, augmented, around one random
         label with any rotation, ±15 % scale and a shift of up to a quarter of the crop; with
-        ``prep.extra['colour_dropout'] = p`` the colour is replaced by grey with probability
-        p (so an RGB-D model also learns to grasp from depth alone); with
-        ``prep.extra['colour_jitter'] = s`` every training crop's colour is changed
+        the augmentation's ``colour_dropout = p`` the colour is replaced by grey with
+        probability p (so an RGB-D model also learns to grasp from depth alone); with
+        ``colour_jitter = s`` every training crop's colour is changed
         (:func:`~egagrasp.data.augment.colour_jitter` of strength s); with
-        ``prep.extra['crop_anywhere'] = p`` a crop is centred anywhere in the view with
-        probability p instead of on a label."""
+        ``crop_anywhere = p`` a crop is centred anywhere in the view with probability p
+        instead of on a label (:class:`~egagrasp.data.augment.Augmentation`)."""
         from egagrasp.data.augment import view_affine
 
         a = self.arrays(i)
@@ -445,7 +443,7 @@ class ImageGraspDataset(GraspDataset):
         if self.augmentation is not None and len(centres):
             rng = rng if rng is not None else self._rng()
             cx, cy = centres[int(rng.integers(len(centres))), :2]
-            anywhere = float(self.prep.extra.get("crop_anywhere", 0.0))
+            anywhere = self.augmentation.crop_anywhere
             # (not for partial labels — a robot's attempts: far from the tried grasp nothing
             # is known, such a crop would carry no loss)
             if anywhere > 0 and not self.items[i].partial and rng.random() < anywhere:
@@ -464,12 +462,12 @@ class ImageGraspDataset(GraspDataset):
                               tuple(float(v) for v in rng.uniform(-s / 4, s / 4, 2)))
             m = affine_compose(aug, m)
         rgb = None if a.get("rgb") is None else warp(a["rgb"], m, s)
-        drop = float(self.prep.extra.get("colour_dropout", 0.0))
+        drop = self.augmentation.colour_dropout if self.augmentation is not None else 0.0
         if rgb is not None and self.augmentation is not None and drop > 0:
             rng = rng if rng is not None else self._rng()
             if rng.random() < drop:  # colour dropout: a flat grey image (0 after the mean)
                 rgb = np.full_like(rgb, 128)
-        jitter = float(self.prep.extra.get("colour_jitter", 0.0))
+        jitter = self.augmentation.colour_jitter if self.augmentation is not None else 0.0
         if rgb is not None and self.augmentation is not None and jitter > 0:
             from egagrasp.data.augment import colour_jitter
 

@@ -40,6 +40,7 @@ import numpy as np
 from egagrasp.errors import EgaGraspError
 
 from .config import ConfigError, TrainConfig
+from .datasets import open_eval_dataset, preprocessing
 
 __all__ = ["PAPER_MODELS", "SPLITS", "StudyResult", "compare", "load_study", "summarise",
            "write_tables"]
@@ -83,6 +84,17 @@ def _study_settings(template: TrainConfig) -> dict[str, Any]:
     return {k: v for k, v in d.items() if k not in PER_RUN_OPTIONS | {"out", "resume"}}
 
 
+def _as_read(settings: dict[str, Any]) -> dict[str, Any]:
+    """Stored study settings as a template read today would give them (options added
+    since default, augmentation options moved out of ``preprocessing.extra``)."""
+    try:
+        cfg = TrainConfig.from_dict({k: v for k, v in settings.items()
+                                     if k not in ("out", "resume")})
+    except (ConfigError, TypeError):
+        return settings
+    return json.loads(json.dumps(_study_settings(cfg), default=str))
+
+
 def _check_study(out: Path, settings: dict[str, Any], model_options: dict[str, dict]) -> None:
     """Create ``study.json``, or check that a continued study keeps its settings."""
     path = out / STUDY_FILE
@@ -93,7 +105,7 @@ def _check_study(out: Path, settings: dict[str, Any], model_options: dict[str, d
                                        indent=1, default=str))
         return
     saved = json.loads(path.read_text())
-    old = saved.get("settings", {})
+    old = _as_read(saved.get("settings", {}))
     diffs = {k: (old.get(k), v) for k, v in settings.items()
              if k not in RUNTIME_OPTIONS and old.get(k) != v}
     old_opts = saved.get("model_options", {})
@@ -125,15 +137,7 @@ class _EvalData:
 
     def get(self):
         if self._ds is None:
-            from egagrasp.data import open_dataset
-            from egagrasp.preprocessing import Preprocessing
-
-            cfg = self.template
-            prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-            opts = dict(cfg.dataset_options)
-            if cfg.cache_dir:
-                opts["cache_dir"] = cfg.cache_dir
-            self._ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
+            self._ds = open_eval_dataset(self.template)
         return self._ds
 
 
@@ -336,7 +340,7 @@ def compare(models: Sequence[str], template: TrainConfig, out: str | os.PathLike
     from egagrasp import models as registry
     from egagrasp.machine import describe_machine
 
-    from .train import resolve_device
+    from .distributed import resolve_device
 
     models = list(dict.fromkeys(models))
     known = registry.available()
@@ -352,10 +356,7 @@ def compare(models: Sequence[str], template: TrainConfig, out: str | os.PathLike
     if stray:
         raise ConfigError(f"model options given for {stray}, which are not compared "
                           f"({', '.join(models)})")
-    from egagrasp.preprocessing import Preprocessing
-
-    prep = Preprocessing(input_size=template.input_size, crop=template.crop,
-                         **template.preprocessing)
+    prep = preprocessing(template)
     for name in models:  # fail now, not after hours of training the models before it
         try:
             net = registry.build(name, in_channels=prep.in_channels, **model_options.get(name, {}))

@@ -8,6 +8,17 @@ True
 ``None`` means "auto" for ``augment`` (on for Cornell, off otherwise: the paper's protocol),
 ``deterministic`` (on for CPU), ``channels_last`` (on for CUDA), ``num_workers`` (one per core,
 at most 4 per process) and ``amp`` = ``"auto"`` (bf16 on CUDA where supported, else fp32).
+
+The recipe options (:data:`RECIPE_OPTIONS`: ``lr``, ``epochs``, ``val_fraction``,
+``scheduler``) left unset (``None``) take the paper's recipe (:data:`PLAIN_RECIPE`) at once;
+with ``init`` (a fine-tune) they stay unset here and take the few-shot recipe when the run
+starts (:func:`egagrasp.engine.recipe.init_config`, ``lr`` by the number of training frames:
+:func:`egagrasp.engine.recipe.few_shot_lr`).
+
+Configs written before the augmentation options moved (issue 25) carry ``crop_anywhere``,
+``colour_dropout`` and ``colour_jitter`` in ``preprocessing.extra``: they are moved into
+``augment_options`` when read (:func:`egagrasp.data.augment.split_legacy_extra`), so such a
+file trains as before.
 """
 
 from __future__ import annotations
@@ -40,6 +51,16 @@ RESUME_MAY_CHANGE = frozenset({
 })
 
 
+#: the options that are mappings (``from_dict`` merges their overrides key by key)
+MAPPINGS = ("model_options", "dataset_options", "preprocessing", "augment_options")
+
+#: the paper's recipe: what the options of :data:`RECIPE_OPTIONS` left unset take without
+#: ``init`` (with it: :data:`egagrasp.engine.recipe.FEW_SHOT_DEFAULTS`)
+PLAIN_RECIPE: dict[str, Any] = {"lr": 1e-4, "epochs": 50, "val_fraction": 0.1,
+                                "scheduler": "none"}
+RECIPE_OPTIONS = tuple(PLAIN_RECIPE)
+
+
 class ConfigError(EgaGraspError, ValueError):
     """A training option is unknown or has an invalid value (the message names it)."""
 
@@ -53,8 +74,11 @@ class TrainConfig:
     ``ow`` object-wise), ``folds`` (k of the k-fold split; 10 → 90 % train / 10 % test as in the
     paper; 1 = no test split, every item trains), ``fold`` (which fold is the test split,
     0…k-1), ``val_fraction`` (share of the *training* part held out for model selection; 0 = no validation, the last epoch is kept),
-    ``augment``, ``input_size``, ``crop``, ``preprocessing`` (other
-    :class:`~egagrasp.preprocessing.Preprocessing` fields, e.g. ``width_scale``).
+    ``augment``, ``augment_options`` (:class:`~egagrasp.data.augment.Augmentation` fields,
+    e.g. ``crop_anywhere``, ``colour_dropout``, ``colour_jitter``: how the training crops are
+    cut and coloured; they never reach a checkpoint's preprocessing), ``input_size``,
+    ``crop``, ``preprocessing`` (other :class:`~egagrasp.preprocessing.Preprocessing` fields,
+    e.g. ``width_scale``).
 
     Model and optimisation: ``model`` (a registry name), ``model_options``, ``epochs``,
     ``batch_size`` (global: split over the processes of a distributed run), ``lr``,
@@ -68,7 +92,9 @@ class TrainConfig:
     Fine-tuning: ``init`` (a checkpoint or packaged name whose weights start the run; its
     model, options, input size and preprocessing are used, so the result runs exactly as the
     original), ``freeze_encoder_epochs`` (the encoder — every layer before the first
-    upsampling — is not trained for the first N epochs).
+    upsampling, :meth:`egagrasp.models.base.GraspNet.encoder_parameters` — is not trained
+    for the first N epochs).  With ``init``, the recipe options left unset take the few-shot
+    recipe (module doc).
 
     Runtime: ``seed``, ``deterministic``, ``device``, ``amp``, ``channels_last``, ``sync_bn``
     (SyncBatchNorm in distributed CUDA runs), ``num_workers``, ``cache_dir``, ``out`` (run
@@ -85,13 +111,13 @@ class TrainConfig:
     folds: int = 10
     fold: int = 0
     split_seed: int = 0
-    val_fraction: float = 0.1
-    epochs: int = 50
+    val_fraction: float | None = None  # PLAIN_RECIPE: 0.1
+    epochs: int | None = None  # PLAIN_RECIPE: 50
     batch_size: int = 8
-    lr: float = 1e-4
+    lr: float | None = None  # PLAIN_RECIPE: 1e-4
     optimizer: str = "adam"
     weight_decay: float = 0.0
-    scheduler: str = "none"
+    scheduler: str | None = None  # PLAIN_RECIPE: "none"
     step_size: int = 20
     step_gamma: float = 0.5
     min_lr: float = 0.0
@@ -104,6 +130,7 @@ class TrainConfig:
     init: str | None = None
     freeze_encoder_epochs: int = 0
     augment: bool | None = None
+    augment_options: dict[str, Any] = field(default_factory=dict)
     input_size: int = 224
     crop: str = "center"
     preprocessing: dict[str, Any] = field(default_factory=dict)
@@ -127,14 +154,24 @@ class TrainConfig:
     train_images: int | None = None
 
     def __post_init__(self) -> None:
+        self._move_legacy_extra()
+        if self.init is None:  # the paper's recipe; a fine-tune's is resolved when it starts
+            for name, value in PLAIN_RECIPE.items():
+                if getattr(self, name) is None:
+                    setattr(self, name, value)
+        unset = {n for n in RECIPE_OPTIONS if getattr(self, n) is None}
         for name, allowed in CHOICES.items():
             value = getattr(self, name)
+            if name in unset:
+                continue
             if value not in allowed:
                 raise ConfigError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
         ints = {"folds": 1, "epochs": 1, "batch_size": 1, "input_size": 8, "step_size": 1,
                 "val_every": 1, "top_k": 1, "fold": 0, "freeze_encoder_epochs": 0}
         for name, low in ints.items():
             value = getattr(self, name)
+            if name in unset:
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError(f"{name} must be an integer >= {low}; got {value!r}")
         if self.train_images is not None and (
@@ -150,12 +187,14 @@ class TrainConfig:
                   "loss_negative")
         for name in floats:
             value = getattr(self, name)
+            if name in unset:
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
                 raise ConfigError(f"{name} must be a number >= 0; got {value!r}")
             setattr(self, name, float(value))
-        if not self.val_fraction < 1:
+        if "val_fraction" not in unset and not self.val_fraction < 1:
             raise ConfigError(f"val_fraction must be in [0, 1); got {self.val_fraction}")
-        if not self.lr > 0:
+        if "lr" not in unset and not self.lr > 0:
             raise ConfigError(f"lr must be positive; got {self.lr}")
         for name in ("augment", "deterministic", "channels_last"):
             if getattr(self, name) not in (None, True, False):
@@ -173,9 +212,20 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise ConfigError(f"{name} must be an integer; got {value!r}")
-        for name in ("dataset_options", "model_options", "preprocessing"):
+        for name in ("dataset_options", "model_options", "preprocessing", "augment_options"):
             if not isinstance(getattr(self, name), dict):
                 raise ConfigError(f"{name} must be a mapping; got {getattr(self, name)!r}")
+        if self.augment_options:
+            from egagrasp.data.augment import Augmentation
+
+            try:
+                Augmentation(**self.augment_options)
+            except TypeError:
+                known = [f.name for f in dataclasses.fields(Augmentation)]
+                raise ConfigError(f"augment_options {self.augment_options}: known options are "
+                                  f"{', '.join(known)}") from None
+            except ValueError as exc:
+                raise ConfigError(f"augment_options: {exc}") from None
         for name in ("root", "cache_dir", "resume", "init"):
             value = getattr(self, name)
             if value is not None:
@@ -186,6 +236,19 @@ class TrainConfig:
         if clash:
             raise ConfigError(f"set {sorted(clash)} with the top-level options, not in "
                               "preprocessing")
+
+    def _move_legacy_extra(self) -> None:
+        """Training-augmentation keys in ``preprocessing.extra`` (configs written before
+        issue 25) → ``augment_options`` (where both set one, ``augment_options`` wins)."""
+        extra = self.preprocessing.get("extra") if isinstance(self.preprocessing, dict) else None
+        if not isinstance(extra, dict) or not isinstance(self.augment_options, dict):
+            return
+        from egagrasp.data.augment import split_legacy_extra
+
+        kept, moved = split_legacy_extra(extra)
+        if moved:
+            self.preprocessing = {**self.preprocessing, "extra": kept}
+            self.augment_options = {**moved, **self.augment_options}
 
     # -- derived values --------------------------------------------------------------------
     @property
@@ -207,8 +270,8 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any], **overrides: Any) -> TrainConfig:
         """Build from a mapping; ``overrides`` (``None`` values ignored) win over it.
 
-        ``model_options``, ``dataset_options`` and ``preprocessing`` overrides are merged
-        key by key into the mapping's, the rest replace.
+        ``model_options``, ``dataset_options``, ``preprocessing`` and ``augment_options``
+        overrides are merged key by key into the mapping's, the rest replace.
         """
         if not isinstance(d, dict):
             raise ConfigError(f"a training config must be a mapping of options, got {type(d)}")
@@ -217,7 +280,7 @@ class TrainConfig:
         for key, value in overrides.items():
             if value is None:
                 continue
-            if key in ("model_options", "dataset_options", "preprocessing"):
+            if key in MAPPINGS:
                 merged[key] = {**(merged.get(key) or {}), **value}
             else:
                 merged[key] = value
@@ -229,7 +292,7 @@ class TrainConfig:
                 hints.append(f"{k!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
             raise ConfigError(f"unknown training option(s) {', '.join(hints)}; "
                               f"known: {', '.join(names)}")
-        for key in ("model_options", "dataset_options", "preprocessing"):
+        for key in MAPPINGS:
             if merged.get(key) is None and key in merged:
                 merged[key] = {}
         try:

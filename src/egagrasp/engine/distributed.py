@@ -21,13 +21,18 @@ from __future__ import annotations
 import datetime
 import hashlib
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from torch.utils.data import Sampler
+
+from egagrasp.errors import EgaGraspError
+
+from .config import ConfigError
 
 
 def derive_seed(*keys: object) -> int:
@@ -85,12 +90,39 @@ class DistContext:
             return bool(flag)
         return self.all_reduce_sum([1.0 if flag else 0.0])[0] > 0
 
+    def on_main(self, fn: Callable[[], Any]) -> Any:
+        """Run ``fn`` on rank 0 and give every rank its result (or its error)."""
+        if not self.enabled:
+            return fn()
+        box: list[Any] = [None]
+        if self.is_main:
+            try:
+                box[0] = ("ok", fn())
+            except Exception as exc:
+                dist.broadcast_object_list([("error", f"rank 0: {exc}")], src=0)
+                raise
+        dist.broadcast_object_list(box, src=0)
+        status, value = box[0]
+        if status == "error":
+            raise EgaGraspError(value)
+        return value
+
     def broadcast_buffers(self, module: torch.nn.Module) -> None:
         """Give every process rank 0's buffers (BatchNorm running statistics) before evaluating,
         so sharded evaluation scores exactly the model rank 0 saves."""
         if self.enabled:
             for buf in module.buffers():
                 dist.broadcast(buf, src=0)
+
+
+def resolve_device(name: str) -> str:
+    """``auto`` → ``cuda`` when available, else ``cpu``; ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' requested but torch sees no CUDA device; use "
+                          "--device cpu (or auto)")
+    return name
 
 
 def init_from_env(device_type: str, timeout_s: float = 1800.0) -> DistContext:
@@ -138,7 +170,7 @@ class EpochSampler(Sampler):
 
     Yields ``(epoch, index)`` pairs: the epoch travels with the index to the worker process so
     the item's augmentation can be seeded from (seed, epoch, index) too
-    (:class:`egagrasp.engine.train.SeededItems`); persistent workers never need to be told the epoch.
+    (:class:`egagrasp.engine.reproducibility.SeededItems`); persistent workers never need to be told the epoch.
 
     Like ``DistributedSampler`` (drop_last=False), the shuffled order is padded by wrapping
     around to a multiple of ``num_replicas`` and process ``rank`` takes every

@@ -20,68 +20,21 @@ from typing import Any
 from egagrasp.fileio import atomic_write_bytes
 
 from .config import ConfigError, TrainConfig
+from .datasets import open_datasets, open_eval_dataset, split_indices, training_frames
+from .recipe import (
+    FEW_SHOT_AUGMENT,
+    FEW_SHOT_DEFAULTS,
+    FEW_SHOT_SMALL_FRAMES,
+    FEW_SHOT_SMALL_LR,
+    few_shot_config,
+    few_shot_lr,
+    init_config,
+)
 
-__all__ = ["FEW_SHOT_DEFAULTS", "FEW_SHOT_EXTRA", "cross_validate", "few_shot_config",
-           "few_shot_lr", "training_frames"]
-
-#: what ``train --init`` changes when the options are not given (docs/training.md):
-#: augmentation on, an image-wise split and no validation split (too few frames: the last
-#: epoch is kept), 30 epochs on a cosine schedule from lr 1e-3 (the packaged default's own
-#: training rate) — 1e-4 for fewer than :data:`FEW_SHOT_SMALL_FRAMES` training frames
-#: (:func:`few_shot_lr`).  Chosen on object-wise folds of 50 real Cornell frames (issue 23,
-#: docs/model-card.md): with half the crops anywhere in the view (:data:`FEW_SHOT_EXTRA`),
-#: on 38–42 frames per fold 1e-3 gained 19 → 30 of 50 held-out frames, 1e-4 (the earlier
-#: default, chosen on simulated validation frames) 19 → 21; on 5 and 10 frames 1e-3 lost
-#: (19 → 6, 19 → 12: it learns the few training objects and forgets the rest), 1e-4 was
-#: level (19 → 20 both).  Freezing the encoder stays an option
-FEW_SHOT_DEFAULTS: dict[str, Any] = {"lr": 1e-3, "augment": True, "freeze_encoder_epochs": 0,
-                                     "val_fraction": 0.0, "epochs": 30, "scheduler": "cosine",
-                                     "split": "iw"}
-
-#: a fine-tune on fewer training frames than this takes :data:`FEW_SHOT_SMALL_LR` (between
-#: the 10 frames measured to lose at 1e-3 and the 25 measured to gain)
-FEW_SHOT_SMALL_FRAMES = 20
-FEW_SHOT_SMALL_LR = 1e-4
-
-
-def few_shot_lr(frames: int) -> float:
-    """The few-shot default learning rate for a fine-tune on ``frames`` training frames."""
-    return FEW_SHOT_SMALL_LR if int(frames) < FEW_SHOT_SMALL_FRAMES \
-        else float(FEW_SHOT_DEFAULTS["lr"])
-
-
-def training_frames(cfg: TrainConfig) -> int:
-    """How many frames a run of ``cfg`` trains on (its split's training part; the
-    dataset's folder is scanned, no image decoded)."""
-    from egagrasp.data import open_dataset
-    from egagrasp.preprocessing import Preprocessing
-
-    from .train import split_indices
-
-    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    ds = open_dataset(cfg.dataset, cfg.root, prep=prep, cache=False,
-                      **dict(cfg.dataset_options))
-    return len(split_indices(cfg, ds)[0])
-
-#: the few-shot defaults of ``preprocessing.extra`` (training-only augmentation keys,
-#: :data:`egagrasp.engine.train.TRAINING_EXTRA`): ``crop_anywhere`` = the share of training
-#: crops centred anywhere in the view instead of on a label.  A camera-aware model searches
-#: the whole view, but crops around the labels never show a fine-tune the rest of a real
-#: frame (Cornell's view is 1.6 m wide with a 35 cm board at its far edge): without them the
-#: fine-tune's quality rises there, and its best grasps land on the board (issue 23,
-#: docs/model-card.md)
-FEW_SHOT_EXTRA: dict[str, Any] = {"crop_anywhere": 0.5}
-
-
-def few_shot_config(cfg: TrainConfig, given: set[str]) -> TrainConfig:
-    """``cfg`` with :data:`FEW_SHOT_DEFAULTS` for every option not in ``given`` and
-    :data:`FEW_SHOT_EXTRA` for every key of ``preprocessing.extra`` not set in ``cfg``."""
-    cfg = cfg.replace(**{k: v for k, v in FEW_SHOT_DEFAULTS.items() if k not in given})
-    extra = dict((cfg.preprocessing or {}).get("extra") or {})
-    missing = {k: v for k, v in FEW_SHOT_EXTRA.items() if k not in extra}
-    if missing:
-        cfg = cfg.replace(preprocessing={**cfg.preprocessing, "extra": {**extra, **missing}})
-    return cfg
+# the few-shot recipe lives in :mod:`egagrasp.engine.recipe`; its names stay importable here
+__all__ = ["FEW_SHOT_AUGMENT", "FEW_SHOT_DEFAULTS", "FEW_SHOT_SMALL_FRAMES", "FEW_SHOT_SMALL_LR",
+           "cross_validate", "few_shot_config", "few_shot_lr", "summary_lines",
+           "training_frames"]
 
 
 def _pooled(correct: int, total: int) -> dict[str, Any]:
@@ -96,18 +49,11 @@ def _scored(cfg: TrainConfig, weights: str, test_idx: list[int]) -> dict[str, An
     """``weights`` (the starting ones, or a fold's fine-tune) on the held-out frames of one
     fold: counts, each frame's hit, its fitted tilt."""
     from egagrasp import models
-    from egagrasp.data import open_dataset
-    from egagrasp.preprocessing import Preprocessing
 
     from .evaluate import evaluate
 
     model = models.load(weights)
-    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    opts = dict(cfg.dataset_options)
-    if cfg.cache_dir:
-        opts["cache_dir"] = cfg.cache_dir
-    ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
-    res = evaluate(model, ds, test_idx, top_k=cfg.top_k)
+    res = evaluate(model, open_eval_dataset(cfg), test_idx, top_k=cfg.top_k)
     return {"correct": res.correct, "total": res.total,
             "hits": {int(r["index"]): bool(r.get("correct")) for r in res.items},
             "tilt_deg": [r.get("tilt_deg") for r in res.items],
@@ -123,17 +69,7 @@ def _fold_datasets(cfg: TrainConfig, fold: int, k: int, train_frames: int
     the 25 (learning curves)."""
     import numpy as np
 
-    from egagrasp.data import open_dataset
-    from egagrasp.preprocessing import Preprocessing
-
-    from .train import split_indices
-
-    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    opts = dict(cfg.dataset_options)
-    if cfg.cache_dir:
-        opts["cache_dir"] = cfg.cache_dir
-    full = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=cfg.augment_resolved, **opts)
-    plain = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
+    _, full, plain = open_datasets(cfg)
     fc = cfg.replace(folds=int(k), fold=fold, val_fraction=0.0)
     train_idx, _, test_idx = split_indices(fc, full)
     if train_frames > len(train_idx):
@@ -146,16 +82,7 @@ def _fold_datasets(cfg: TrainConfig, fold: int, k: int, train_frames: int
 
 def _training_part(cfg: TrainConfig, fold: int, k: int) -> list[int]:
     """The indices fold ``fold`` of a ``k``-fold run of ``cfg`` trains on."""
-    from egagrasp.data import open_dataset
-    from egagrasp.preprocessing import Preprocessing
-
-    from .train import split_indices
-
-    prep = Preprocessing(input_size=cfg.input_size, crop=cfg.crop, **cfg.preprocessing)
-    opts = dict(cfg.dataset_options)
-    if cfg.cache_dir:
-        opts["cache_dir"] = cfg.cache_dir
-    ds = open_dataset(cfg.dataset, cfg.root, prep=prep, augment=False, **opts)
+    ds = open_eval_dataset(cfg)
     train_idx, val_idx, _ = split_indices(cfg.replace(folds=int(k), fold=fold), ds)
     return [int(i) for i in train_idx]
 
@@ -169,10 +96,11 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
     ``score_train`` also scores each fold's own training frames before and after (``"own"``
     in the report: does the fine-tune at least learn the frames it was tuned on?).
     ``lr_by_frames``: each fold (and the final model) takes :func:`few_shot_lr` of the
-    number of frames it trains on (the CLI's default when ``--lr`` is not given).
+    number of frames it trains on, whatever ``cfg.lr`` (an unset ``cfg.lr`` does so anyway:
+    the few-shot recipe).
     Returns the report (also ``OUT/cv.json``); with a fold interrupted,
     ``{"interrupted": True, ...}``."""
-    from .train import init_config, train
+    from .train import train
 
     if cfg.init is None:
         raise ConfigError("cross-validation of a fine-tune needs init (the starting weights)")
@@ -181,6 +109,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
     if train_frames is not None and int(train_frames) < 1:
         raise ConfigError(f"train_frames must be >= 1, got {train_frames}")
     cfg = init_config(cfg)
+    lr_by_frames = lr_by_frames or cfg.lr is None
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     folds: list[dict[str, Any]] = []
@@ -253,6 +182,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
             "epochs", "lr", "batch_size", "freeze_encoder_epochs", "augment", "scheduler",
             "loss_negative", "seed", "split")},
         "extra": dict((cfg.preprocessing or {}).get("extra") or {}),
+        "augment_options": dict(cfg.augment_options),
     }
     if score_train:
         from egagrasp.grasp.metric import mcnemar_exact

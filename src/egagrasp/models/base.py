@@ -60,6 +60,27 @@ class GraspNet(nn.Module):
     def _forward(self, x: torch.Tensor) -> GraspMaps:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        """The encoder's parameters: every layer registered before the network's first
+        upsampling layer (``nn.Upsample``, a transposed convolution, or a module named
+        ``up*``/``decoder*``); empty when there is none (never the whole network)."""
+        params: list[nn.Parameter] = []
+        for name, m in self.named_modules():
+            if not name:
+                continue
+            leaf = name.rsplit(".", 1)[-1]
+            if isinstance(m, (nn.Upsample, nn.ConvTranspose2d)) or leaf.startswith(
+                    ("up", "decoder")):
+                return params
+            if not list(m.children()):
+                params += list(m.parameters(recurse=False))
+        return []
+
+    def freeze_encoder(self, frozen: bool = True) -> None:
+        """Keep the :meth:`encoder_parameters` fixed (``frozen``) or train them again."""
+        for p in self.encoder_parameters():
+            p.requires_grad_(not frozen)
+
     @torch.inference_mode()
     def predict(self, x: torch.Tensor) -> GraspMaps:
         """Eval-mode, no-grad forward; restores the previous train/eval mode."""
