@@ -96,6 +96,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--no-support-check", action="store_true",
                    help="plan even where nothing stands above the fitted support (a depth "
                         "camera barely sees glass: docs/model-card.md)")
+    b.add_argument("--push", metavar="CM", default=None,
+                   help="push the object nearest the planned grasp this far at the start of "
+                        "the approach, e.g. 3-5 (cm, drawn per trial) or 4")
+    b.add_argument("--closed-loop", action="store_true",
+                   help="re-detect during the approach and follow the grasp (docs/"
+                        "simulation.md, 'Closed loop')")
+    b.add_argument("--loop-hz", type=float, default=20.0,
+                   help="the closed loop's re-detection rate (default 20 Hz)")
+    b.add_argument("--transit", type=float, default=0.5,
+                   help="the approach's transit time in s (default 0.5)")
     b.add_argument("--log", default=None,
                    help="JSONL trial rows (default SAVE_DIR/trials.jsonl when --save-dir)")
     b.add_argument("--save-dir", default=None, help="keep an image per trial, grasp drawn")
@@ -185,6 +195,22 @@ def _model_policy(args):
                        require_object=not args.no_support_check)
 
 
+def _push_range(text: str | None) -> tuple[float, float] | None:
+    """``--push`` "3-5" / "4" (cm) → (m, m)."""
+    if text is None:
+        return None
+    import math
+
+    try:
+        parts = [float(v) for v in str(text).split("-")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or not all(math.isfinite(v) for v in parts) or min(parts) < 0 \
+            or max(parts) > 30 or parts[0] > parts[-1]:
+        raise ValueError(f"--push: give a distance in cm (0-30) or a range LO-HI, got {text!r}")
+    return parts[0] / 100, parts[-1] / 100
+
+
 def _benchmark(args) -> int:
     from egagrasp.models import DEFAULT_WEIGHTS
     from egagrasp.sim.benchmark import (
@@ -204,7 +230,11 @@ def _benchmark(args) -> int:
                              seed=args.seed, objects=args.objects, n_objects=args.n_objects,
                              depth=args.depth, approach=args.approach, size=args.size,
                              tilt_deg=args.tilt, distance_m=args.distance,
-                             renderer=args.renderer, kinds=_kinds(args.kinds))
+                             renderer=args.renderer, kinds=_kinds(args.kinds),
+                             push_m=_push_range(args.push), closed_loop=args.closed_loop,
+                             loop_hz=args.loop_hz, transit_s=args.transit)
+    if not (0 < args.loop_hz <= 1000 and 0 < args.transit <= 10):
+        raise ValueError("--loop-hz must be in (0, 1000] and --transit in (0, 10] s")
     log = args.log or (os.path.join(args.save_dir, "trials.jsonl") if args.save_dir else None)
     rows = run_benchmark(config, policy=policy, log=log, save_dir=args.save_dir,
                          progress=not args.no_progress and not args.json)

@@ -55,6 +55,14 @@ class BenchmarkConfig:
     renderer: str = "auto"
     #: object kinds scenes draw from (default: :data:`.scenes.KINDS`)
     kinds: tuple[str, ...] = ("urdf", "box", "cyl")
+    #: push the object nearest the planned grasp this far (m, drawn from the range) at the
+    #: start of the approach (:mod:`.closed_loop`); None = no push
+    push_m: tuple[float, float] | None = None
+    #: re-detect during the approach and follow the grasp (:func:`.closed_loop.follow`)
+    closed_loop: bool = False
+    #: the closed loop's re-detection rate (Hz) and the approach's transit time (s)
+    loop_hz: float = 20.0
+    transit_s: float = 0.5
 
 
 def draw_grasp(rgb: np.ndarray, grasp, ok: bool | None = None, scale: int = 2) -> np.ndarray:
@@ -105,6 +113,7 @@ def run_benchmark(config: BenchmarkConfig, policy: Any = None,
     from tqdm import tqdm
 
     from .camera import SimCamera, check_distance, default_intrinsics, default_pose, wants_egl
+    from .closed_loop import follow, push_object
     from .gripper import Gripper, execute_grasp
     from .scenes import build_scene, plan_scene
     from .world import World
@@ -146,6 +155,18 @@ def run_benchmark(config: BenchmarkConfig, policy: Any = None,
             best = result_plan.best
             grasp = None if best is None else best.grasp
             pose = None if best is None else best.pose
+            moved = {}
+            if config.push_m is not None or config.closed_loop:
+                if config.push_m is not None and pose is not None:
+                    moved["push"] = push_object(world, scene.bodies, pose.p_base,
+                                                plan.rng("push"), tuple(config.push_m))
+                fol = follow(world, gripper, camera, planner, scene.materials, pose,
+                             plan.rng("loop"), approach=config.approach,
+                             transit_s=config.transit_s, rate_hz=config.loop_hz,
+                             closed_loop=config.closed_loop, depth=config.depth)
+                moved["loop"] = fol.info()
+                if fol.pose is not None and fol.pose is not pose:
+                    pose, grasp = fol.pose, fol.pose.grasp
             res = execute_grasp(world, gripper, pose, objects=scene.bodies)
             t4 = time.perf_counter()
             row = {
@@ -164,6 +185,7 @@ def run_benchmark(config: BenchmarkConfig, policy: Any = None,
                 "plan_info": {k: v for k, v in result_plan.info.items()
                               if isinstance(v, (int, float, str, bool))},
                 "dropped": dict(Counter(d["reason"] for d in result_plan.dropped)),
+                **moved,
             }
             if best is None:
                 row["no_grasp_why"] = result_plan.why_empty()
@@ -206,7 +228,24 @@ def summarize(rows: list[dict]) -> dict:
         "ms_predict": mean("ms_predict"), "ms_trial": mean("ms_trial"),
         "ms_render": mean("ms_render"), "ms_execute": mean("ms_execute"),
         "ms_scene": mean("ms_scene"),
+        **_moved_summary(rows),
     }
+
+
+def _moved_summary(rows: list[dict]) -> dict:
+    """The push and closed-loop figures of trials that had them (:mod:`.closed_loop`)."""
+    out: dict = {}
+    moved = [r["push"]["moved_m"] for r in rows if r.get("push")]
+    if moved:
+        out["push_moved_m"] = float(np.mean(moved))
+    ms = [r["loop"]["ms_redetect"] for r in rows
+          if r.get("loop") and r["loop"].get("ms_redetect") is not None]
+    if ms:
+        out["ms_redetect"] = float(np.mean(ms))
+        out["redetect_hz"] = 1000.0 / out["ms_redetect"]
+        out["loop_switches"] = float(np.mean([r["loop"]["switches"] for r in rows
+                                              if r.get("loop")]))
+    return out
 
 
 def format_summary(s: dict) -> str:
@@ -220,4 +259,10 @@ def format_summary(s: dict) -> str:
         lines.append(f"ms per prediction {s['ms_predict']:.1f}, per trial {s['ms_trial']:.1f} "
                      f"(render {s['ms_render']:.1f}, execute {s['ms_execute']:.1f}; scene "
                      f"building {s['ms_scene']:.1f} not counted)")
+    if s.get("push_moved_m") is not None:
+        lines.append(f"pushed objects moved {100 * s['push_moved_m']:.1f} cm on average")
+    if s.get("ms_redetect") is not None:
+        lines.append(f"closed loop: {s['ms_redetect']:.1f} ms per re-detection "
+                     f"({s['redetect_hz']:.1f} Hz reachable), {s['loop_switches']:.1f} "
+                     "updates of the grasp per trial")
     return "\n".join(lines)
