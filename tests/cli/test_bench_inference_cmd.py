@@ -23,9 +23,11 @@ def test_bench_inference_prints_a_row_per_model(tmp_path, capsys, monkeypatch):
     for line in rows.values():
         cells = [c.strip() for c in line.strip("|").split("|")]
         assert cells[2] == "64²"
-        eager, optimized, ort = (float(c) for c in cells[3:6])
-        assert eager > 0 and optimized > 0 and ort > 0
-        assert float(cells[7]) < 1e-4  # ONNX Runtime computes the same maps
+        eager, optimized, ort, int8 = (float(c) for c in cells[3:7])
+        assert eager > 0 and optimized > 0 and ort > 0 and int8 > 0
+        # (the ms cells are rounded to 0.1 ms, the ratio is of the unrounded medians)
+        assert float(cells[8].rstrip("×")) == pytest.approx(eager / int8, rel=0.1, abs=0.02)
+        assert float(cells[9]) < 1e-4  # ONNX Runtime computes the same maps
     assert not (tmp_path / "docs").exists()
 
 
@@ -40,5 +42,5 @@ def test_bench_inference_times_the_packaged_model_at_its_own_input_size(capsys):
     row = next(line for line in text.splitlines() if line.startswith("| eganet-s-sim"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2] == f"{size}²"  # not the --input-size of untrained models
-    assert float(cells[7]) < 1e-4
+    assert float(cells[9]) < 1e-4
     assert f"The packaged default `eganet-s-sim` (what `egagrasp demo` runs) at {size}²" in text

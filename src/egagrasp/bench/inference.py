@@ -8,12 +8,17 @@ forward of
   convolutions, channels-last);
 * **onnxruntime** — :func:`egagrasp.models.export.export_onnx` into a temporary folder, run by
   :class:`~egagrasp.models.export.OnnxGraspModel` (CPU provider, as many intra-op threads as
-  torch uses).
+  torch uses);
+* **int8** — that file statically quantised (:func:`egagrasp.engine.quantize.quantize_onnx`,
+  QDQ, per-channel weights), calibrated here on 8 random inputs of the timed shape: the
+  timing does not depend on the calibration; the accuracy of an INT8 model calibrated on
+  frames is measured by ``egagrasp export --precision int8`` + ``evaluate``
+  (docs/benchmarks.md, "INT8").
 
 A packaged model name (``eganet-s-sim``) runs its trained weights at its own input size (the
 ``input`` column); registry names run untrained at ``input_size``.
 
-The three are timed in turn within each repeat, so a load spike from another process hits all
+The four are timed in turn within each repeat, so a load spike from another process hits all
 of them alike.  ``max_abs_diff_ort`` / ``max_abs_diff_optimized``: the largest absolute
 difference of the four maps from eager's on the same input.
 """
@@ -66,6 +71,7 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
     ``repeats``), ``*_min_ms``, ``max_abs_diff_ort``, ``max_abs_diff_optimized``.  Every model
     is built untrained (seed 0) with 4 input channels: the timings do not depend on the weights.
     """
+    from egagrasp.engine.quantize import quantize_onnx
     from egagrasp.models.export import OnnxGraspModel, export_onnx
     from egagrasp.models.flops import count_parameters
     from egagrasp.models.hub import PACKAGED
@@ -94,22 +100,29 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
             x = torch.randn(1, 4, size, size, generator=torch.Generator().manual_seed(0))
             x_np = x.numpy().copy()
             opt = optimize_for_inference(net, example_input=x)  # a copy; net untouched
-            ort = OnnxGraspModel(export_onnx(net, Path(tmp) / f"{name}.onnx",
-                                             input_size=size), threads=threads)
+            fp32 = export_onnx(net, Path(tmp) / f"{name}.onnx", input_size=size)
+            ort = OnnxGraspModel(fp32, threads=threads)
+            g = np.random.default_rng(0)
+            cal = [g.standard_normal(x_np.shape).astype(np.float32) for _ in range(8)]
+            int8 = OnnxGraspModel(quantize_onnx(fp32, Path(tmp) / f"{name}.int8.onnx", cal),
+                                  threads=threads)
             with torch.inference_mode():
                 ref = [m.numpy() for m in net(x)]
                 got_opt = [m.numpy() for m in opt(x)]
             got_ort = [m.numpy() for m in ort(x_np)]
-            times: dict[str, list[float]] = {"eager": [], "optimized": [], "onnxruntime": []}
+            times: dict[str, list[float]] = {"eager": [], "optimized": [], "onnxruntime": [],
+                                             "int8": []}
             with torch.inference_mode():
                 for _ in range(warmup):
                     net(x)
                     opt(x)
                     ort(x_np)
+                    int8(x_np)
                 for _ in range(repeats):
                     times["eager"].append(_ms(lambda net=net, x=x: net(x)))
                     times["optimized"].append(_ms(lambda opt=opt, x=x: opt(x)))
                     times["onnxruntime"].append(_ms(lambda ort=ort, x_np=x_np: ort(x_np)))
+                    times["int8"].append(_ms(lambda m=int8, x_np=x_np: m(x_np)))
             row: dict[str, Any] = {"name": name, "params": count_parameters(net),
                                    "input_size": size, "trained": name in PACKAGED}
             for k, v in times.items():
@@ -122,7 +135,7 @@ def bench_inference(names: Sequence[str] | None = None, input_size: int = 224,
 
 
 def _fastest(row: dict[str, Any]) -> tuple[str, float]:
-    """(backend, median ms) of a row's fastest backend."""
+    """(backend, median ms) of a row's fastest float32 backend."""
     return min(((k, row[f"{k}_ms"]) for k in ("eager", "optimized", "onnxruntime")),
                key=lambda t: t[1])
 
@@ -144,31 +157,36 @@ def _markdown(rows: list[dict[str, Any]], size: int, repeats: int, threads: int,
         "weights (timings do not depend on them) except the packaged `eganet-s-sim` "
         "(its trained weights at its own input size); "
         f"median ms per forward of {repeats} runs, the three backends timed in turn within "
-        "each run. eager = eval mode under `torch.inference_mode`; optimized = "
+        "each run (int8 after them). eager = eval mode under `torch.inference_mode`; optimized = "
         "`egagrasp.models.optimize_for_inference`; onnxruntime = `egagrasp.models.export."
         "export_onnx` (opset 17) run by `OnnxGraspModel`. max |Δ| = the largest absolute "
-        "difference of the four maps from eager's on the same input.",
+        "difference of the four maps from eager's on the same input. int8 = that ONNX file "
+        "statically quantised (`egagrasp.engine.quantize`, QDQ, per-channel INT8 weights, "
+        "calibrated on random inputs: the timing does not depend on it; accuracy: the INT8 "
+        "section of docs/benchmarks.md).",
         "",
         f"**The paper's figure to beat: 24 ms per image for EGA-Net on a GTX 1650 Ti GPU.** "
         f"This table is from a {cores}-core CPU (no GPU), so it is not a like-for-like "
         "comparison.",
         "",
-        "| model | params | input | eager ms | optimized ms | onnxruntime ms | best vs eager | "
-        "max \\|Δ\\| onnxruntime | max \\|Δ\\| optimized |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| model | params | input | eager ms | optimized ms | onnxruntime ms | int8 ms | "
+        "best fp32 vs eager | int8 vs eager | max \\|Δ\\| onnxruntime | max \\|Δ\\| optimized |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         best = min(r["optimized_ms"], r["onnxruntime_ms"])
         lines.append(
             f"| {r['name']} | {r['params']:,} | {r['input_size']}² | {r['eager_ms']:.1f} | "
             f"{r['optimized_ms']:.1f} | "
-            f"{r['onnxruntime_ms']:.1f} | {r['eager_ms'] / best:.2f}× | "
+            f"{r['onnxruntime_ms']:.1f} | {r['int8_ms']:.1f} | {r['eager_ms'] / best:.2f}× | "
+            f"{r['eager_ms'] / r['int8_ms']:.2f}× | "
             f"{r['max_abs_diff_ort']:.1e} | {r['max_abs_diff_optimized']:.1e} |")
     ega = next((r for r in rows if r["name"] == "eganet"), None)
     if ega is not None:
         backend, ms = _fastest(ega)
         lines += ["", f"EGA-Net's fastest backend here: {backend}, {ms:.1f} ms per image = "
-                      f"{ms / PAPER_MS:.1f}× the paper's {PAPER_MS:g} ms (GTX 1650 Ti)."]
+                      f"{ms / PAPER_MS:.1f}× the paper's {PAPER_MS:g} ms (GTX 1650 Ti); "
+                      f"INT8 {ega['int8_ms']:.1f} ms."]
     for r in rows:
         if r.get("trained"):
             backend, ms = _fastest(r)
