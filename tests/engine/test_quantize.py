@@ -54,7 +54,8 @@ def test_calibration_inputs_are_what_the_predictor_feeds_the_network(net, cornel
         assert x.dtype == np.float32 and x.ndim == 4 and x.shape[:2] == (1, 1)
 
 
-def test_int8_model_is_close_to_float32_and_says_it_is_int8(net, cornell_root, tmp_path):
+def test_int8_model_is_close_to_float32_and_says_it_is_int8(net, cornell_root, tmp_path,
+                                                             capsys):
     out = quantize_model(net, tmp_path / "g.int8.onnx", cornell_root, frames=4,
                          dataset="cornell")
     assert precision_of(out) == "int8"
@@ -72,6 +73,19 @@ def test_int8_model_is_close_to_float32_and_says_it_is_int8(net, cornell_root, t
     assert np.hypot(ia[2] - ib[2], ia[3] - ib[3]) < 6
     # the weights really are 8-bit: the file is a fraction of the float one
     assert out.stat().st_size < 0.6 * fp32.stat().st_size
+    # `egagrasp evaluate` runs the INT8 file, and says so
+    import json
+
+    from egagrasp.cli.main import main
+    from egagrasp.engine.evaluate import evaluate
+
+    assert main(["evaluate", "--weights", str(out), "--dataset", "cornell", "--root",
+                 str(cornell_root), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    ds = open_dataset("cornell", cornell_root, prep=q.preprocessing, augment=False,
+                      cache=False)
+    assert printed["correct"] == evaluate(OnnxGraspModel(out), ds).correct
+    assert "int8" in printed["note"]
 
 
 def test_bad_quantisation_requests_are_refused(net, tmp_path, cornell_root):

@@ -81,9 +81,14 @@ def _load_model(args):
     from egagrasp.cli.weights_options import open_weights
 
     model = open_weights(args)  # a state dict's width and input channels come from its tensors
-    if not isinstance(model, nn.Module):
-        raise ValueError(f"{args.weights}: evaluate runs PyTorch models; give the checkpoint "
-                         "(.pt) the ONNX file was exported from")
+    if not isinstance(model, nn.Module):  # an exported .onnx: ONNX Runtime on the CPU
+        if args.device != "cpu":
+            raise ValueError(f"{args.weights}: an ONNX file runs on the CPU here; drop "
+                             f"--device {args.device}")
+        from egagrasp.engine.quantize import precision_of
+
+        return model, (f"ONNX Runtime, {precision_of(model.path)} "
+                       "(preprocessing from the file's metadata)")
     if not (getattr(model, "meta", None) or {}).get("published"):
         return model, "egagrasp checkpoint: preprocessing from its config"
     p = model.preprocessing
