@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 
@@ -17,6 +16,7 @@ from egagrasp.cli import visualize_cmd
 from egagrasp.engine.predict import Predictor, read_frame
 from egagrasp.errors import EgaGraspError
 from egagrasp.preprocessing import Preprocessing
+from helpers import run_command, save_tiny_eganet
 
 SIZE = 64
 
@@ -170,20 +170,12 @@ def test_training_curves(tmp_path):
 
 
 def _cli(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="egagrasp")
-    sub = parser.add_subparsers(dest="command")
-    visualize_cmd.add_parser(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
+    return run_command(visualize_cmd, argv)
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    net = models.build("eganet", base_channels=4)
-    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    models.save(net, path, Preprocessing(input_size=SIZE))
-    return path
+    return save_tiny_eganet(tmp_path_factory.mktemp("ckpt") / "tiny.pt", SIZE)
 
 
 def test_cli_visualize_frame(tmp_path, tabletop_dir, checkpoint, capsys):

@@ -4,10 +4,8 @@ not the grasp quality, is under test) and an ONNX cache inside the test's folder
 from __future__ import annotations
 
 import pytest
-import torch
 
-from egagrasp import models
-from egagrasp.preprocessing import Preprocessing
+from helpers import save_tiny_eganet
 
 #: network input side of the tiny checkpoint (small: the tests run on 2 loaded CPU cores)
 SIZE = 128
@@ -15,11 +13,7 @@ SIZE = 128
 
 @pytest.fixture(scope="module")
 def tiny_weights(tmp_path_factory):
-    torch.manual_seed(0)
-    net = models.build("eganet", base_channels=4)
-    path = tmp_path_factory.mktemp("weights") / "eganet_tiny.pt"
-    models.save(net, path, Preprocessing(input_size=SIZE))
-    return path
+    return save_tiny_eganet(tmp_path_factory.mktemp("weights") / "eganet_tiny.pt", SIZE)
 
 
 @pytest.fixture(autouse=True)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import time
@@ -12,16 +11,13 @@ import pytest
 from egagrasp.cli import compare_cmd
 from egagrasp.engine.compare import compare, run_dir
 from egagrasp.engine.config import ConfigError, TrainConfig
+from helpers import run_command
 
 MODELS = ["eganet", "ggcnn2"]
 
 
 def _cli(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="egagrasp")
-    sub = parser.add_subparsers(dest="command")
-    compare_cmd.add_parser(sub)
-    args = parser.parse_args(argv)
-    return args.func(args)
+    return run_command(compare_cmd, argv)
 
 
 def _argv(root, out, cache, extra=()):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from train_helpers import assert_same_weights, losses_of, tiny_train_config
 
 from egagrasp.cli.main import main as cli_main
 from egagrasp.engine.config import ConfigError, TrainConfig
@@ -37,25 +38,9 @@ def cache_dir(tmp_path_factory) -> Path:
 
 
 def tiny(root: Path, out: Path, cache_dir: Path, **kw) -> TrainConfig:
-    opts = dict(dataset="cornell", root=str(root), model="eganet",
-                model_options={"base_channels": 4}, input_size=32, folds=5, batch_size=2,
-                epochs=EPOCHS, lr=1e-3, num_workers=0, out=str(out), cache_dir=str(cache_dir),
-                progress=False, tensorboard=False, seed=3)
-    opts.update(kw)
-    return TrainConfig(**opts)
-
-
-def _state(path: Path) -> dict[str, torch.Tensor]:
-    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
-
-
-def _identical(a: Path, b: Path) -> bool:
-    sa, sb = _state(a), _state(b)
-    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
-
-
-def _losses(history):
-    return [{k: v for k, v in r.items() if k.startswith(("loss", "val_"))} for r in history]
+    """The training tests' tiny config at 32 px, batch 2, EPOCHS epochs, seed 3."""
+    return tiny_train_config(root, out, cache_dir, **{"input_size": 32, "batch_size": 2,
+                                                      "epochs": EPOCHS, "seed": 3, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -85,9 +70,9 @@ def test_sigint_at_20_random_steps_then_resume_is_bit_identical(cornell_root, tm
         assert (ts["epoch"], ts["step_in_epoch"]) == (target[0], target[1] + 1)
     result = train(resume_config(run))
     assert not result.interrupted and result.epochs_completed == EPOCHS
-    assert _identical(straight.last_checkpoint, result.last_checkpoint), seen
-    assert _identical(straight.best_checkpoint, result.best_checkpoint)
-    assert _losses(straight.history) == _losses(result.history)
+    assert_same_weights(straight.last_checkpoint, result.last_checkpoint, seen)
+    assert_same_weights(straight.best_checkpoint, result.best_checkpoint)
+    assert losses_of(straight.history) == losses_of(result.history)
     a, b = (json.loads((d / "results.json").read_text())["test"] for d in (run, straight.run_dir))
     assert [a[k] for k in ("correct", "total", "images")] == \
         [b[k] for k in ("correct", "total", "images")]
@@ -124,8 +109,8 @@ def test_kill9_at_random_steps_then_resume_is_bit_identical(cornell_root, tmp_pa
         assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
     result = train(resume_config(run))
     assert result.epochs_completed == EPOCHS
-    assert _identical(straight.last_checkpoint, result.last_checkpoint)
-    assert _losses(straight.history) == _losses(result.history)
+    assert_same_weights(straight.last_checkpoint, result.last_checkpoint)
+    assert losses_of(straight.history) == losses_of(result.history)
 
 
 # -- damaged checkpoints -------------------------------------------------------------------------
@@ -163,7 +148,7 @@ def test_damaged_last_pt_falls_back_to_the_previous_one(how, cornell_root, tmp_p
     assert f"cannot resume from {run / 'last.pt'}" in err and "last.prev.pt" in err, err
     assert "weights_only=False" not in err and not marker.exists()
     assert first.epochs_completed == 3 and done.epochs_completed == EPOCHS
-    assert _identical(straight.last_checkpoint, done.last_checkpoint)  # epoch 3 redone
+    assert_same_weights(straight.last_checkpoint, done.last_checkpoint)  # epoch 3 redone
 
 
 def test_damaged_checkpoints_without_a_fallback_are_one_clear_line(cornell_root, tmp_path,
@@ -229,5 +214,5 @@ def test_resume_in_a_process_with_another_thread_count_is_bit_identical(cornell_
         assert torch.get_num_threads() == 2  # restored after the run
     finally:
         torch.set_num_threads(before)
-    assert _identical(straight1.last_checkpoint, result.last_checkpoint)
-    assert _losses(straight1.history) == _losses(result.history)
+    assert_same_weights(straight1.last_checkpoint, result.last_checkpoint)
+    assert losses_of(straight1.history) == losses_of(result.history)

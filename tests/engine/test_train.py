@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from train_helpers import assert_same_weights, losses_of
+from train_helpers import tiny_train_config as tiny
 
 from egagrasp import models
 from egagrasp.cli.main import main as cli_main
@@ -25,31 +27,6 @@ from egagrasp.preprocessing import Preprocessing
 @pytest.fixture(scope="module")
 def cache_dir(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("sample-cache")
-
-
-def tiny(cornell_root: Path, out: Path, cache_dir: Path, **kw) -> TrainConfig:
-    """10 Cornell images, 5 folds (8 train+val / 2 test), 64 px, a 4-channel EGA-Net."""
-    opts = dict(dataset="cornell", root=str(cornell_root), model="eganet",
-                model_options={"base_channels": 4}, input_size=64, folds=5, batch_size=4,
-                epochs=2, lr=1e-3, num_workers=0, out=str(out), cache_dir=str(cache_dir),
-                progress=False, tensorboard=False)
-    opts.update(kw)
-    return TrainConfig(**opts)
-
-
-def _state(path: Path) -> dict[str, torch.Tensor]:
-    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
-
-
-def _assert_identical(a: Path, b: Path) -> None:
-    sa, sb = _state(a), _state(b)
-    assert sa.keys() == sb.keys()
-    differ = [k for k in sa if not torch.equal(sa[k], sb[k])]
-    assert not differ, f"{len(differ)} tensors differ, e.g. {differ[:3]}"
-
-
-def _losses(history):
-    return [{k: v for k, v in r.items() if k.startswith(("loss", "val_"))} for r in history]
 
 
 # -- a real run ------------------------------------------------------------------------------
@@ -107,9 +84,9 @@ def test_resume_after_an_epoch_and_mid_epoch_is_bit_identical(cornell_root, tmp_
     assert first.epochs_completed == 1
     resumed = train(resume_config(first.run_dir, epochs=2))
     assert resumed.epochs_completed == 2
-    _assert_identical(straight.last_checkpoint, resumed.last_checkpoint)
-    _assert_identical(straight.best_checkpoint, resumed.best_checkpoint)
-    assert _losses(straight.history) == _losses(resumed.history)
+    assert_same_weights(straight.last_checkpoint, resumed.last_checkpoint)
+    assert_same_weights(straight.best_checkpoint, resumed.best_checkpoint)
+    assert losses_of(straight.history) == losses_of(resumed.history)
 
     # a real SIGINT in the middle of epoch 2 (after its first step): checkpoint, clean return
     def interrupt(epoch: int, step: int) -> None:
@@ -124,8 +101,8 @@ def test_resume_after_an_epoch_and_mid_epoch_is_bit_identical(cornell_root, tmp_
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
     done = train(resume_config(stopped.run_dir))
     assert not done.interrupted and done.epochs_completed == 2
-    _assert_identical(straight.last_checkpoint, done.last_checkpoint)
-    assert _losses(straight.history) == _losses(done.history)
+    assert_same_weights(straight.last_checkpoint, done.last_checkpoint)
+    assert losses_of(straight.history) == losses_of(done.history)
     jsonl = (done.run_dir / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["epoch"] for x in jsonl] == [1, 2]
 

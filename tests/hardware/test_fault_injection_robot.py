@@ -25,6 +25,7 @@ from egagrasp.hardware.robot import DryRunRobot, SafetyError, SafetyLimits, top_
 from egagrasp.hardware.ur import URRobot
 from egagrasp.pipeline.loop import GraspLoop, LoopConfig, read_cell
 from egagrasp.pipeline.planner import Plan, PlannedGrasp
+from helpers import set_at, write_mutated_json
 
 pytestmark = pytest.mark.fault
 
@@ -50,17 +51,7 @@ GOOD_CELL = {
 def _set(path: str, value):
     """A mutation of GOOD_CELL: ``path`` like ``safety.workspace_min.0`` (``None`` deletes
     nothing: a value of ``...`` removes the key)."""
-    def mutate(cell):
-        *parents, last = path.split(".")
-        d = cell
-        for k in parents:
-            d = d[int(k)] if isinstance(d, list) else d[k]
-        if isinstance(d, list):
-            d[int(last)] = value
-        else:
-            d[last] = value
-        return cell
-    return mutate
+    return lambda cell: set_at(cell, path, value)
 
 
 def _literal(path: str, literal: str):
@@ -149,11 +140,7 @@ CELL_CASES = [
 
 
 def write_cell(tmp_path, make) -> str:
-    cell = json.loads(json.dumps(GOOD_CELL))
-    out = make(cell)
-    path = tmp_path / "cell.json"
-    path.write_text(out if isinstance(out, str) else json.dumps(out))
-    return str(path)
+    return write_mutated_json(tmp_path / "cell.json", GOOD_CELL, make)
 
 
 def start_cell(path: str, make_robot, robots: list) -> None:

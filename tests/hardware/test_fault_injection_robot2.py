@@ -25,6 +25,7 @@ from egagrasp.hardware.calibration import (
 )
 from egagrasp.hardware.robot import SafetyError, SafetyLimits
 from egagrasp.pipeline.loop import read_cell
+from helpers import set_at, write_mutated_json
 
 pytestmark = pytest.mark.fault
 
@@ -45,19 +46,7 @@ GOOD_CAL = {"format": "egagrasp-handeye", "version": 1, "mode": "eye_to_hand",
 def _with(path: str, value):
     """GOOD_CAL with the value at ``path`` (``residual.x``, ``T_base_camera.0.3``) set;
     ``...`` removes the key."""
-    def make(cal):
-        *parents, last = path.split(".")
-        d = cal
-        for k in parents:
-            d = d[int(k)] if isinstance(d, list) else d[k]
-        if value is ...:
-            del d[last]
-        elif isinstance(d, list):
-            d[int(last)] = value
-        else:
-            d[last] = value
-        return cal
-    return make
+    return lambda cal: set_at(cal, path, value)
 
 
 def _text(text: str):
@@ -143,11 +132,7 @@ CAL_CASES = [
 
 
 def write_cal(tmp_path, make) -> str:
-    cal = json.loads(json.dumps(GOOD_CAL))
-    out = make(cal)
-    path = tmp_path / "cal.json"
-    path.write_text(out if isinstance(out, str) else json.dumps(out))
-    return str(path)
+    return write_mutated_json(tmp_path / "cal.json", GOOD_CAL, make)
 
 
 def test_a_clean_calibration_loads(tmp_path):

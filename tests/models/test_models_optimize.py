@@ -104,18 +104,25 @@ def test_rejects_non_graspnet():
         optimize_for_inference(nn.Conv2d(1, 1, 1))
 
 
-def test_fused_conv_plain_path_matches_mkldnn_path():
+@pytest.mark.parametrize("c_in, c_out, side, other_shape", [
+    (8, 16, 12, (1, 16, 12, 12)),  # a residual of the output's shape: fused
+    (4, 8, 6, (1, 8, 1, 1)),  # a bias-like broadcast add: must not be fused wrongly
+], ids=["same-shape add", "broadcast add"])
+def test_fused_conv_matches_conv_relu_add_on_mkldnn_and_plain_paths(c_in, c_out, side,
+                                                                    other_shape):
     torch.manual_seed(0)
-    conv = nn.Conv2d(8, 16, 3, padding=1)
+    conv = nn.Conv2d(c_in, c_out, 3, padding=1)
     fc = FusedConv(conv, act="relu")
-    x = torch.randn(1, 8, 12, 12)
-    other = torch.randn(1, 16, 12, 12)
+    x = torch.randn(1, c_in, side, side)
+    other = torch.randn(*other_shape)
     with torch.no_grad():
+        reference = torch.relu(conv(x) + other)
         fast = fc(x, other)
         fc.use_mkldnn = False
         slow = fc(x, other)
+    torch.testing.assert_close(fast, reference, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(fast, slow, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(slow, torch.relu(conv(x) + other), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(slow, reference, rtol=1e-5, atol=1e-5)
 
 
 def test_packed_weight_cache_follows_weight_updates_and_copies():
@@ -132,17 +139,6 @@ def test_packed_weight_cache_follows_weight_updates_and_copies():
                 m.weight.mul_(0.5)
         assert not torch.allclose(opt(x).quality, a)
         torch.testing.assert_close(twin(x).quality, a)  # the copy kept its own weights
-
-
-def test_broadcast_add_is_not_fused_wrongly():
-    torch.manual_seed(0)
-    conv = nn.Conv2d(4, 8, 3, padding=1)
-    fc = FusedConv(conv, act="relu")
-    x = torch.randn(1, 4, 6, 6)
-    bias_like = torch.randn(1, 8, 1, 1)
-    with torch.no_grad():
-        torch.testing.assert_close(fc(x, bias_like), torch.relu(conv(x) + bias_like),
-                                   rtol=1e-5, atol=1e-5)
 
 
 class _Untraceable(GraspNet):

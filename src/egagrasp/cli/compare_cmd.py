@@ -7,26 +7,11 @@ from __future__ import annotations
 
 import argparse
 
-import yaml
+from egagrasp.cli.weights_options import parse_key_value
 
 #: the default --models, as ``egagrasp.engine.compare.PAPER_MODELS`` (kept out of the import:
 #: that module loads numpy, and ``egagrasp --help`` loads every command module)
 PAPER_MODELS_HELP = "eganet,unet,se-unet,eganet-nores,ggcnn2,grconvnet,se-resunet"
-
-
-def _parse_value(text: str) -> object:
-    try:
-        return yaml.safe_load(text) if text != "" else ""
-    except yaml.YAMLError:
-        return text
-
-
-def _key_value(text: str) -> tuple[str, object]:
-    """``key=value``, the value read as YAML (16 → int, true → bool, [1, 2] → list)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
-    return key.strip().replace("-", "_"), _parse_value(value)
 
 
 def _model_option(text: str) -> tuple[str, str, object]:
@@ -35,7 +20,7 @@ def _model_option(text: str) -> tuple[str, str, object]:
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected NAME:key=value (e.g. eganet:base_channels=16),"
                                          f" got {text!r}")
-    key, value = _key_value(rest)
+    key, value = parse_key_value(rest)
     return name.strip(), key, value
 
 
@@ -73,10 +58,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="NAME:KEY=VALUE",
                    help="constructor option of one model, e.g. eganet:base_channels=16 "
                         "(repeatable)")
-    p.add_argument("--dataset-option", action="append", type=_key_value, default=[],
+    p.add_argument("--dataset-option", action="append", type=parse_key_value, default=[],
                    metavar="KEY=VALUE", help="option passed to open_dataset (repeatable)")
     p.add_argument("--config", help="YAML/TOML training options used as the template")
-    p.add_argument("--set", action="append", type=_key_value, default=[], metavar="KEY=VALUE",
+    p.add_argument("--set", action="append", type=parse_key_value, default=[], metavar="KEY=VALUE",
                    help="any other training option, e.g. --set val_fraction=0.2 (repeatable)")
     p.add_argument("--figures", action="store_true",
                    help="also draw side-by-side panels (Figures 10-11) of a few test images")

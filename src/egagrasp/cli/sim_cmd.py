@@ -35,12 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="candidate grasps simulated per scene (default 48)")
     g.add_argument("--n-objects", type=int, default=None,
                    help="objects per scene (default: isolated 1, nonclutter 4, clutter 5)")
-    g.add_argument("--materials", default="opaque",
-                   help="comma list drawn per object: opaque,transparent,specular")
-    g.add_argument("--kinds", default="urdf,box,cyl",
-                   help="comma list of object kinds: urdf,box,cyl (the default), the everyday "
-                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, the thin objects thin, or "
-                        "'everyday' / 'all'")
+    _add_object_options(g)
     g.add_argument("--size", type=int, default=224, help="image side in pixels")
     g.add_argument("--tilt", type=float, default=0.0, help="camera tilt from vertical (deg)")
     g.add_argument("--distance", type=float, default=0.8,
@@ -73,12 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="a baseline instead of a network")
     add_weights_arguments(b)
     b.add_argument("--layout", choices=LAYOUTS, default="isolated")
-    b.add_argument("--materials", default="opaque",
-                   help="comma list drawn per object: opaque,transparent,specular")
-    b.add_argument("--kinds", default="urdf,box,cyl",
-                   help="comma list of object kinds: urdf,box,cyl (the default), the everyday "
-                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, the thin objects thin, or "
-                        "'everyday' / 'all'")
+    _add_object_options(b)
     b.add_argument("--trials", type=int, default=20)
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--objects", choices=("train", "test", "all"), default="test")
@@ -112,6 +102,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.add_argument("--no-progress", action="store_true")
     b.set_defaults(func=_benchmark)
+
+
+def _add_object_options(p: argparse.ArgumentParser) -> None:
+    """``--materials`` and ``--kinds``: what the scenes of generate and benchmark are made of."""
+    p.add_argument("--materials", default="opaque",
+                   help="comma list drawn per object: opaque,transparent,specular")
+    p.add_argument("--kinds", default="urdf,box,cyl",
+                   help="comma list of object kinds: urdf,box,cyl (the default), the everyday "
+                        "bottle,can,mug,bowl,fruit,tool,toy,flat,mesh, the thin objects thin, or "
+                        "'everyday' / 'all'")
 
 
 def _materials(text: str) -> tuple[str, ...]:

@@ -10,19 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 
-import yaml
-
-
-def _key_value(text: str) -> tuple[str, object]:
-    """``key=value`` with the value parsed as YAML (so 16 → int, true → bool, [1, 2] → list)."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
-    try:
-        parsed = yaml.safe_load(value) if value != "" else ""
-    except yaml.YAMLError:
-        parsed = value
-    return key.strip().replace("-", "_"), parsed
+from egagrasp.cli.weights_options import parse_key_value
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,11 +33,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help="augment (default: on for cornell only)")
     aug.add_argument("--no-augment", dest="augment", action="store_false")
     g.add_argument("--cache-dir", help="decoded-sample cache folder")
-    g.add_argument("--dataset-option", action="append", type=_key_value, default=[],
+    g.add_argument("--dataset-option", action="append", type=parse_key_value, default=[],
                    metavar="KEY=VALUE", help="option passed to open_dataset (repeatable)")
     g = p.add_argument_group("model and optimisation")
     g.add_argument("--model", help="model name (egagrasp models lists them)")
-    g.add_argument("--model-option", action="append", type=_key_value, default=[],
+    g.add_argument("--model-option", action="append", type=parse_key_value, default=[],
                    metavar="KEY=VALUE", help="model constructor option, e.g. base_channels=16")
     g.add_argument("--epochs", type=int)
     g.add_argument("--batch-size", type=int, help="global batch size (default 8)")
@@ -98,7 +86,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-progress", dest="progress", action="store_false", default=None,
                    help="no progress bar")
     g.add_argument("--no-tensorboard", dest="tensorboard", action="store_false", default=None)
-    g.add_argument("--set", action="append", type=_key_value, default=[], metavar="KEY=VALUE",
+    g.add_argument("--set", action="append", type=parse_key_value, default=[], metavar="KEY=VALUE",
                    help="any other config option, e.g. --set loss_angle=5 (repeatable)")
     p.set_defaults(func=run)
 

@@ -18,11 +18,13 @@ import argparse
 from typing import Any
 
 
-def parse_model_option(text: str) -> tuple[str, Any]:
-    """``key=value``, the value read as YAML (16 → int, true → bool, [1, 2] → list)."""
+def parse_key_value(text: str, expected: str = "key=value") -> tuple[str, Any]:
+    """``key=value`` → (key with ``-`` as ``_``, the value read as YAML: 16 → int, true →
+    bool, [1, 2] → list, text YAML cannot read stays text); the options of every command
+    that takes ``KEY=VALUE`` (``--model-option``, ``--dataset-option``, ``--set``)."""
     key, sep, value = text.partition("=")
     if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. channels=16), got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
     import yaml
 
     try:
@@ -30,6 +32,11 @@ def parse_model_option(text: str) -> tuple[str, Any]:
     except yaml.YAMLError:
         parsed = value
     return key.strip().replace("-", "_"), parsed
+
+
+def parse_model_option(text: str) -> tuple[str, Any]:
+    """``key=value``, the value read as YAML (16 → int, true → bool, [1, 2] → list)."""
+    return parse_key_value(text, "KEY=VALUE (e.g. channels=16)")
 
 
 def add_weights_arguments(p: Any, backend: bool = True) -> None:

@@ -395,6 +395,21 @@ def check_labels(grasps: np.ndarray, shape: tuple[int, int], report: LabelReport
     return grasps[why == ""]
 
 
+def _labels_to_grasps(convert, n_labels: int, report: LabelReport,
+                      shape: tuple[int, int] | None) -> tuple[np.ndarray, LabelReport]:
+    """The end every label parser shares: ``convert()`` the ``n_labels`` well-formed labels
+    to grasps (N, 5), drop and count the degenerate ones and, with the image ``shape``
+    (H, W), those that cannot belong to it (:func:`check_labels`)."""
+    if not n_labels:
+        return np.zeros((0, 5)), report
+    with np.errstate(over="ignore", invalid="ignore"):  # 1e300 corners: dropped as nan_label
+        grasps = convert()
+    grasps = _drop_degenerate(grasps, report)
+    if shape is not None:
+        grasps = check_labels(grasps, shape, report)
+    return grasps, report
+
+
 def parse_cornell_rectangles(text: str, path: str | os.PathLike = "<text>",
                              shape: tuple[int, int] | None = None
                              ) -> tuple[np.ndarray, LabelReport]:
@@ -428,14 +443,8 @@ def parse_cornell_rectangles(text: str, path: str | os.PathLike = "<text>",
             report.skipped["nan_label"] += 1
             continue
         corners.append(pts)
-    if not corners:
-        return np.zeros((0, 5)), report
-    with np.errstate(over="ignore", invalid="ignore"):
-        grasps = geometry.from_polygons(np.stack(corners))
-    grasps = _drop_degenerate(grasps, report)
-    if shape is not None:
-        grasps = check_labels(grasps, shape, report)
-    return grasps, report
+    return _labels_to_grasps(lambda: geometry.from_polygons(np.stack(corners)), len(corners),
+                             report, shape)
 
 
 def parse_jacquard_grasps(text: str, path: str | os.PathLike = "<text>",
@@ -467,14 +476,8 @@ def parse_jacquard_grasps(text: str, path: str | os.PathLike = "<text>",
             report.skipped["angle_label"] += 1
         else:
             rows.append(values)
-    if not rows:
-        return np.zeros((0, 5)), report
-    with np.errstate(over="ignore", invalid="ignore"):
-        grasps = geometry.from_jacquard(np.array(rows))
-    grasps = _drop_degenerate(grasps, report)
-    if shape is not None:
-        grasps = check_labels(grasps, shape, report)
-    return grasps, report
+    return _labels_to_grasps(lambda: geometry.from_jacquard(np.array(rows)), len(rows),
+                             report, shape)
 
 
 def read_text(path: str | os.PathLike) -> str:

@@ -114,6 +114,20 @@ class ObjectSpec:
         return os.path.join(urdf_root(), f"{n:03d}", f"{n:03d}.urdf")
 
 
+def _check_one_of(what: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{what} must be one of {allowed}, got {value!r}")
+
+
+def _known(what: str, names, known: tuple[str, ...]) -> tuple[str, ...]:
+    """``names`` (one name or several) as a tuple; ValueError listing those not ``known``."""
+    names = (names,) if isinstance(names, str) else tuple(names)
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ValueError(f"unknown {what} {bad}; known: {known}")
+    return names
+
+
 def is_test_object(name: str) -> bool:
     """The fixed object-wise split: ids whose number ends in 0 are test objects."""
     return int(name.rsplit("_", 1)[1]) % 10 == 0
@@ -121,12 +135,8 @@ def is_test_object(name: str) -> bool:
 
 def object_names(split: str = "train", kinds=KINDS) -> list[str]:
     """Catalogue names of a split (``train`` | ``test`` | ``all``) and kinds."""
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
-    kinds = (kinds,) if isinstance(kinds, str) else tuple(kinds)
-    bad = [k for k in kinds if k not in ALL_KINDS]
-    if bad:
-        raise ValueError(f"unknown object kinds {bad}; known: {ALL_KINDS}")
+    _check_one_of("split", split, SPLITS)
+    kinds = _known("object kinds", kinds, ALL_KINDS)
     names = []
     for kind in kinds:
         for n in range(_COUNT[kind]):
@@ -250,12 +260,8 @@ class ScenePlan:
 def plan_scene(index: int, seed: int = 0, layout: str = "isolated", split: str = "train",
                n_objects: int | None = None, materials=("opaque",), kinds=KINDS) -> ScenePlan:
     """Draw scene ``index`` of the run seeded ``seed``: which objects, which materials."""
-    if layout not in LAYOUTS:
-        raise ValueError(f"layout must be one of {LAYOUTS}, got {layout!r}")
-    materials = (materials,) if isinstance(materials, str) else tuple(materials)
-    bad = [m for m in materials if m not in MATERIALS]
-    if bad:
-        raise ValueError(f"unknown materials {bad}; known: {MATERIALS}")
+    _check_one_of("layout", layout, LAYOUTS)
+    materials = _known("materials", materials, MATERIALS)
     names = object_names(split, kinds)
     rng = np.random.default_rng(np.random.SeedSequence([seed, index]))
     if n_objects is None:
