@@ -40,21 +40,47 @@ def suggestions_enabled(args: Any) -> bool:
 
 
 def build_app(args: Any) -> Any:
-    """The labelling app of ``args`` (the model is loaded here, once)."""
+    """The labelling app of ``args``: the frames screened first (:func:`screen_frames`),
+    then the model loaded, once.  The frames not offered are in ``app.state.refused``."""
     from egagrasp.cli.weights_options import model_options
-    from egagrasp.label.app import create_app
+    from egagrasp.label.app import create_app, default_user
     from egagrasp.label.store import LabelStore
 
-    LabelStore(args.dir, "check")  # frames there and the folder writable, before the model
+    # frames there and the folder writable, and every frame checked, before the model
+    store = LabelStore(args.dir, args.user or default_user())
+    refused = screen_frames(store)
     predictor = None
     if suggestions_enabled(args):
         from egagrasp.cli.run_cmd import load_predictor
 
         predictor = load_predictor(args.weights, args.model, args.device, None, args.backend,
                                    model_options=model_options(args))
-    return create_app(args.dir, predictor=predictor, user=args.user,
-                      suggestions_from=str(args.weights) if predictor is not None else None,
-                      hosts=[args.host, *args.allow_host])
+    app = create_app(store, predictor=predictor,
+                     suggestions_from=str(args.weights) if predictor is not None else None,
+                     hosts=[args.host, *args.allow_host])
+    app.state.refused = refused
+    return app
+
+
+def refusal_lines(refused: list[dict[str, Any]]) -> list[str]:
+    """One line per frame not offered: its name, the file at fault, the reason, the message."""
+    return [f"  {r['name']}: {r['file'] or '?'} ({r['reason']}): {r['detail']}"
+            for r in refused]
+
+
+def screen_frames(store: Any) -> list[dict[str, Any]]:
+    """The frame check every entry point shares, on every frame of ``store`` at start-up
+    (:meth:`egagrasp.label.store.LabelStore.screen`: camera files, image headers, depth
+    decoded); the frames it refuses (not offered), or DatasetError when it refuses all."""
+    from egagrasp.errors import DatasetError
+
+    refused = store.screen_all()
+    if len(refused) == len(store):
+        raise DatasetError(
+            f"no frame of {store.folder} can be labelled: the frame checks every entry point "
+            f"shares refuse all {len(store)} (see docs/labelling.md, \"Frames the tool "
+            "refuses\"):\n" + "\n".join(refusal_lines(refused)))
+    return refused
 
 
 def run(args: Any) -> int:
@@ -67,10 +93,15 @@ def run(args: Any) -> int:
     app = build_app(args)
     store = app.state.store
     host = f"[{args.host}]" if ":" in args.host else args.host
-    refused = [row for row in store.summary() if row.get("refused")]
-    for row in refused:
-        print(f"warning: frame {row['name']} is not served: {row['refused']}", file=sys.stderr)
-    print(f"labelling {len(store)} frames of {store.folder} ({store.labelled()} labelled) "
-          f"as {store.user}: open http://{host}:{args.port}/  (Ctrl+C stops)", file=sys.stderr)
+    refused = app.state.refused
+    if refused:
+        print(f"warning: {len(refused)} of {len(store)} frames are not offered (the frame "
+              "checks every entry point shares refuse them; fix the file and reload the "
+              "page):\n" + "\n".join(refusal_lines(refused)), file=sys.stderr)
+    offered = len(store) - len(refused)
+    print(f"labelling {offered if refused else len(store)}"
+          f"{f' of {len(store)}' if refused else ''} frames of {store.folder} "
+          f"({store.labelled()} labelled) as {store.user}: open http://{host}:{args.port}/  "
+          "(Ctrl+C stops)", file=sys.stderr)
     uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level, workers=1)
     return 0

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from egagrasp.data import io
+from egagrasp.data import checks, io
 from egagrasp.data.augment import Augmentation, random_affine, warp, worker_rng
 from egagrasp.data.base import GraspDataset
 from egagrasp.data.cache import SampleCache
@@ -374,9 +374,13 @@ class ImageGraspDataset(GraspDataset):
         path = self._camera_file(i)
         if path is not None:
             try:
-                return CameraIntrinsics.from_json(path)
+                k = CameraIntrinsics.from_json(path)
             except ValueError as exc:  # a FileError: training's skip wrapper counts it
                 raise io.FileError(str(exc), path, "unreadable_file") from None
+            # the shared frame check (an InputError naming the file: counted and skipped in
+            # training; fx = 1e-6 would otherwise ask the view for petabytes)
+            return checks.check_intrinsics(k, k.width, k.height, owner=f"camera file {path}",
+                                           key=f"camera file {path}: {{}}", path=path)
         if self.default_camera is not None:
             return CameraIntrinsics.from_dict(self.default_camera)
         raise DatasetError(f"item {self.items[i].item_id}: a camera-aware (topdown) model needs "

@@ -6,9 +6,11 @@
 Endpoints (frames are known by index only; no name or path comes from the client):
 
 * ``GET /`` → the page (``static/index.html``, no external resources).
-* ``GET /api/frames`` → ``{"frames": [{"index", "name", "labelled", "n_grasps"}], "labelled",
-  "total", "suggestions": bool, "user", "session"}`` (a token the page appends to image
-  addresses: cached while this server runs, never across a restart on another folder).
+* ``GET /api/frames`` → ``{"frames": [{"index", "name", "labelled", "n_grasps", "refused"?,
+  "reason"?, "file"?}], "labelled", "total", "suggestions": bool, "user", "session"}``
+  (``refused``: why a frame is not offered, :meth:`~egagrasp.label.store.LabelStore.screen`;
+  ``session``: a token the page appends to image addresses: cached while this server runs,
+  never across a restart on another folder).
 * ``GET /api/frames/{i}`` → name, ``width``/``height``, saved ``grasps`` (with ``origin``),
   ``rejected`` suggestions, ``user``/``time`` of the last change, progress.
 * ``GET /api/frames/{i}/rgb.png``, ``…/depth.png`` (colour-mapped, holes transparent).
@@ -179,13 +181,16 @@ class HostCheck:
         await self.app(scope, receive, send)
 
 
-def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | None = None,
-               top_k: int = 5, suggestions_from: str | None = None,
+def create_app(folder: str | os.PathLike | LabelStore, predictor: Any = None,
+               user: str | None = None, top_k: int = 5, suggestions_from: str | None = None,
                hosts: Iterable[str] = ("127.0.0.1",)) -> Any:
     """The FastAPI app of the labelling tool over the frame folder ``folder`` (module doc).
 
     Args:
-        folder: a frame folder (:mod:`egagrasp.data.frames`); it must be writable.
+        folder: a frame folder (:mod:`egagrasp.data.frames`); it must be writable.  Or a
+            :class:`LabelStore` already made (``egagrasp label`` screens the frames with it
+            before the model is loaded); ``predictor``, ``user`` and ``suggestions_from``
+            then replace its own where given.
         predictor: a :class:`~egagrasp.engine.predict.Predictor` for the suggestions, or None.
         user: recorded in each sidecar (default: the login name).
         top_k: suggestions per frame.
@@ -198,9 +203,17 @@ def create_app(folder: str | os.PathLike, predictor: Any = None, user: str | Non
     from starlette.concurrency import run_in_threadpool
     from starlette.requests import ClientDisconnect
 
-    store = LabelStore(folder, user or default_user(),
-                       None if predictor is None else predictor_suggest(predictor, top_k),
-                       suggestions_from)
+    suggest = None if predictor is None else predictor_suggest(predictor, top_k)
+    if isinstance(folder, LabelStore):
+        store = folder
+        if suggest is not None:
+            store.suggest = suggest
+        if user is not None:
+            store.user = str(user)
+        if suggestions_from is not None:
+            store.suggestions_from = suggestions_from
+    else:
+        store = LabelStore(folder, user or default_user(), suggest, suggestions_from)
     app = fastapi.FastAPI(title="egagrasp label", version="1")
     app.state.store = store
     names, any_ip = allowed_host_names(hosts)

@@ -37,6 +37,7 @@ import numpy as np
 
 from egagrasp.data import checks, io
 from egagrasp.data.frames import (
+    DEFAULT_DEPTH_SCALE,
     DEPTH_SUFFIXES,
     RGB_SUFFIX,
     FrameFiles,
@@ -305,6 +306,8 @@ class LabelStore:
         self._counts: dict[int, int | None] = {}
         #: frame index → (its files' versions, the frame check's refusal or None)
         self._checked: dict[int, tuple[tuple, StoreError | None]] = {}
+        #: the same of the cheap check (:meth:`screen`: image headers, depth decoded)
+        self._screened: dict[int, tuple[tuple, StoreError | None]] = {}
 
     # -------------------------------------------------------------------------- reading
 
@@ -393,8 +396,48 @@ class LabelStore:
             raise StoreError(str(problem), problem.status, file=problem.file,
                              field=problem.field, reason=problem.reason)
 
-    def _frame_problem(self, ff: FrameFiles) -> StoreError | None:
-        """Why frame ``ff`` is refused (:meth:`check`), None when it passes."""
+    def screen(self, i: int) -> StoreError | None:
+        """Why frame ``i`` is not offered (None: it is), checked cheaply enough for every
+        frame at start-up: a file that resolves to outside the folder (403, see
+        :meth:`outside`); then :meth:`check`'s checks with the colour image's size read from
+        its header (not decoded), the camera file read and the depth decoded (its values
+        are checked).  A file that cannot be decoded is a refusal here (500,
+        ``unreadable_file``), not an exception.  A frame :meth:`check` has seen with the
+        same files gets its result; the result is kept until a file changes."""
+        ff = self._known(i)
+        why = self.outside(ff)
+        if why:
+            return StoreError(why, 403, reason="outside_folder")
+        versions = self._versions(ff)
+        full = self._checked.get(i)
+        if full is not None and full[0] == versions:
+            return full[1]
+        hit = self._screened.get(i)
+        if hit is None or hit[0] != versions:
+            try:
+                problem = self._frame_problem(ff, decode_rgb=False)
+            except (EgaGraspError, OSError) as exc:  # a file that cannot be decoded
+                path = getattr(exc, "path", None) or getattr(exc, "filename", None)
+                problem = StoreError(str(exc), 500, file=self._rel(path),
+                                     reason="unreadable_file")
+            hit = (versions, problem)
+            self._screened[i] = hit
+        return hit[1]
+
+    def screen_all(self) -> list[dict[str, Any]]:
+        """:meth:`screen` of every frame: ``[{"index", "name", "file", "reason", "detail"},
+        …]`` of the frames not offered (``file`` relative to the folder, or None)."""
+        out = []
+        for i in range(len(self.frames)):
+            problem = self.screen(i)
+            if problem is not None:
+                out.append({"index": i, "name": self.name(i), "file": problem.file,
+                            "reason": problem.reason, "detail": str(problem)})
+        return out
+
+    def _frame_problem(self, ff: FrameFiles, decode_rgb: bool = True) -> StoreError | None:
+        """Why frame ``ff`` is refused (:meth:`check`), None when it passes; without
+        ``decode_rgb`` the colour image's size comes from its header (:meth:`screen`)."""
         cam = ff.camera
         if cam is not None:
             try:  # bounded (MAX_SIDE_FILE_BYTES, MAX_JSON_DEPTH), an object, the intrinsics
@@ -403,7 +446,11 @@ class LabelStore:
                 return StoreError(str(exc), file=self._rel(cam),
                                   reason=getattr(exc, "reason", "unreadable_file"))
         try:
-            rgb, depth, intrinsics = ff.read()
+            if decode_rgb:
+                rgb, depth, intrinsics = ff.read()
+                shape = (rgb if rgb is not None else depth).shape[:2]
+            else:
+                rgb, (depth, intrinsics, shape) = None, self._read_depth_only(ff)
         except io.FileError as exc:
             if exc.reason == "unreadable_file":
                 raise  # cannot be decoded: the read error every endpoint answers (500)
@@ -412,17 +459,38 @@ class LabelStore:
             return StoreError(str(exc), file=self._rel(ff.depth),
                               reason=getattr(exc, "reason", "size_mismatch"))
         try:
-            checks.check_frame(rgb, depth, None, rgb_name=f"colour image {ff.rgb}",
-                               depth_name=f"depth image {ff.depth}",
-                               path=ff.depth if depth is not None else ff.rgb)
+            if rgb is not None or depth is not None:
+                checks.check_frame(rgb, depth, None, rgb_name=f"colour image {ff.rgb}",
+                                   depth_name=f"depth image {ff.depth}",
+                                   path=ff.depth if depth is not None else ff.rgb)
             if intrinsics is not None:
-                h, w = (rgb if rgb is not None else depth).shape[:2]
+                h, w = shape
                 checks.check_intrinsics(intrinsics, w, h, owner=f"camera file {cam}",
                                         key=f"camera file {cam}: {{}}", path=cam)
         except checks.InputError as exc:
             return StoreError(str(exc), file=self._rel(exc.path), field=exc.field,
                               reason=exc.reason)
         return None
+
+    @staticmethod
+    def _read_depth_only(ff: FrameFiles) -> tuple[np.ndarray | None, Any, tuple[int, int]]:
+        """(depth m or None, intrinsics or None, (H, W)) of ``ff`` as :meth:`FrameFiles.read`
+        reads them, the colour image's size from its header only; the same errors."""
+        intr, scale = ff.intrinsics()
+        depth = None
+        if ff.depth is not None:
+            depth = io.read_depth(ff.depth, depth_scale=DEFAULT_DEPTH_SCALE if scale is None
+                                  else scale)
+        if ff.rgb is None:
+            if depth is None:
+                raise DatasetError(f"frame {ff.folder / ff.prefix}: neither {RGB_SUFFIX} nor "
+                                   f"a depth file ({', '.join(DEPTH_SUFFIXES)})")
+            return depth, intr, depth.shape
+        shape = io.image_shape(ff.rgb)
+        if depth is not None and shape != depth.shape:
+            raise DatasetError(f"{ff.rgb} is {shape[1]}×{shape[0]} but {ff.depth} is "
+                               f"{depth.shape[1]}×{depth.shape[0]}")
+        return depth, intr, shape
 
     def name(self, i: int) -> str:
         ff = self._known(i)
@@ -455,16 +523,22 @@ class LabelStore:
             return None
 
     def summary(self) -> list[dict[str, Any]]:
-        """``[{"index", "name", "labelled", "n_grasps", "refused"?}, …]`` of every frame
-        (``refused``: why the frame's files are not served)."""
+        """``[{"index", "name", "labelled", "n_grasps", "refused"?, "reason"?, "file"?},
+        …]`` of every frame; ``refused``: why the frame is not offered (:meth:`screen`: a
+        file outside the folder, or the shared frame check's refusal, with its ``reason``
+        and ``file``).  The page does not go to such a frame by itself."""
         out = []
         for i in range(len(self.frames)):
             why = self.outside(self.frames[i])
             n = None if why else self.count(i)
             row: dict[str, Any] = {"index": i, "name": self.name(i), "labelled": n is not None,
                                    "n_grasps": n or 0}
+            problem = None if why else self.screen(i)
             if why:
                 row["refused"] = why
+            elif problem is not None:
+                row.update({"refused": str(problem), "reason": problem.reason,
+                            "file": problem.file})
             out.append(row)
         return out
 
