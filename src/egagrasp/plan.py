@@ -112,7 +112,9 @@ class Plan:
         table: camera-aware models: the fitted support plane as the camera sees it —
             ``distance_m`` (camera centre to the plane), ``tilt_deg`` (optical axis to the
             plane's normal) and ``warning`` (:func:`egagrasp.topdown.view_outside`: a view
-            outside the model's training range, else None); None for crop models.
+            outside the model's training range, else None) and ``plane`` (``fitted`` for
+            this frame, or ``kept``: the planner's plane of an earlier frame, which this one
+            passed the check of, :class:`egagrasp.topdown.PlaneCache`); None for crop models.
         support: whether anything stands on the fitted support
             (:meth:`egagrasp.data.checks.SupportCheck.to_dict`: ``object``, ``area_cm2``,
             ``message`` "no object above the support: …"); None when it was not checked.
@@ -197,6 +199,14 @@ class GraspPlanner:
         workspace_mask: bool H×W, True where grasps may be (e.g. the table region).
         depth_radius: hole-filling window (px) for the depth at a grasp centre.
         candidates: image grasps requested from the network before dropping (≥ top_k).
+        reuse_plane: keep the fitted support plane between frames (a fixed camera): each
+            frame is checked cheaply against it and fitted again only where it no longer
+            fits (:class:`egagrasp.topdown.PlaneCache`: the check and its thresholds).
+            ``True`` = a cache of its own; a ``PlaneCache`` = that one (``serve`` shares one
+            between its per-request planners); ``False`` = fit every frame; ``None``
+            (default) = ``True`` when the planner is given the camera's ``intrinsics`` (one
+            fixed camera: ``run``, ``serve``), ``False`` when it reads each frame's own (the
+            simulator's policies, whose trials must not depend on the trial before).
         require_object: plan no grasp where nothing stands on the fitted support
             (:func:`egagrasp.data.checks.object_above_support`: ≥ 5 cm² of the top-down
             view more than 1 cm above it); every proposed grasp is then dropped with the
@@ -212,7 +222,8 @@ class GraspPlanner:
                  T_base_camera: np.ndarray | None = None, top_k: int = 5,
                  approach: Literal["auto", "vertical", "camera"] = "auto",
                  workspace_mask: np.ndarray | None = None, depth_radius: int = 3,
-                 candidates: int | None = None, require_object: bool = True) -> None:
+                 candidates: int | None = None, require_object: bool = True,
+                 reuse_plane: bool | Any = None) -> None:
         _check_approach(approach)
         if int(top_k) < 1:
             raise ValueError(f"top_k must be ≥ 1, got {top_k}")
@@ -227,6 +238,14 @@ class GraspPlanner:
         self.depth_radius = int(depth_radius)
         self.candidates = max(int(candidates or 3 * self.top_k), self.top_k)
         self.require_object = bool(require_object)
+        if reuse_plane is None:
+            reuse_plane = intrinsics is not None
+        if reuse_plane is True:
+            from egagrasp.topdown import PlaneCache
+
+            reuse_plane = PlaneCache()
+        #: the kept support plane (:class:`egagrasp.topdown.PlaneCache`), None = fit each frame
+        self.table = reuse_plane or None
 
     def _intrinsics(self, frame: RGBDFrame) -> CameraIntrinsics:
         k = self.intrinsics or frame.intrinsics
@@ -247,7 +266,7 @@ class GraspPlanner:
         pred = self.predictor.predict(
             frame.rgb, frame.depth, top_k=self.candidates,
             **camera_kwargs(self.predictor, intrinsics, Workspace(mask=mask) if mask
-                            is not None else None, collision_check=True))
+                            is not None else None, collision_check=True, table=self.table))
         return Proposal(pred.grasps, pred.scores, pred, {"ms_network": pred.ms_network})
 
     def plan(self, frame: RGBDFrame, T_base_camera: np.ndarray | None = None,
@@ -267,8 +286,8 @@ class GraspPlanner:
             raise ValueError(f"workspace mask is {mask.shape[1]}×{mask.shape[0]}, the frame "
                              f"{_shape(frame)[1]}×{_shape(frame)[0]}")
         proposal = self.propose(frame, k, mask)
-        support = _support(frame, k, proposal.prediction, mask) if self.require_object \
-            else None
+        support = _support(frame, k, proposal.prediction, mask, self.table) \
+            if self.require_object else None
         out, dropped = self.ground(frame, k, proposal.grasps, proposal.scores, T, approach,
                                    support)
         table = None
@@ -277,6 +296,9 @@ class GraspPlanner:
             from egagrasp.topdown import table_summary
 
             table = table_summary(view.plane, getattr(self.predictor, "trained_views", None))
+            # whether this frame's plane was fitted or the kept one (a fixed camera's)
+            table["plane"] = (self.table.last.get("plane", "fitted") if self.table is not None
+                              else "fitted")
         return Plan(out, proposal.prediction, None if T is None else T.copy(), dropped,
                     1000 * (time.perf_counter() - t0), table, support, dict(proposal.info))
 
@@ -347,12 +369,13 @@ def _check_approach(approach: Any) -> str:
 SUPPORT_CHECK_RESOLUTION = 0.005
 
 
-def _support(frame: RGBDFrame, k: CameraIntrinsics, pred: Any, mask: np.ndarray | None
-             ) -> dict[str, Any]:
+def _support(frame: RGBDFrame, k: CameraIntrinsics, pred: Any, mask: np.ndarray | None,
+             table: Any = None) -> dict[str, Any]:
     """Whether anything stands on the support (:func:`egagrasp.data.checks.
     object_above_support`) in the prediction's top-down view, or — crop models and planners
     without a network — in a coarse view of the frame; ``{"object": None, "message": why}``
-    when no view can be built."""
+    when no view can be built; ``table``: the planner's kept plane
+    (:class:`egagrasp.topdown.PlaneCache`) for that coarse view."""
     from egagrasp.data.checks import object_above_support
 
     view = getattr(pred, "view", None)
@@ -361,7 +384,8 @@ def _support(frame: RGBDFrame, k: CameraIntrinsics, pred: Any, mask: np.ndarray 
 
         try:
             view = topdown_view(frame.depth, k, resolution=SUPPORT_CHECK_RESOLUTION,
-                                workspace=None if mask is None else Workspace(mask=mask))
+                                workspace=None if mask is None else Workspace(mask=mask),
+                                table=table)
         except ValueError as exc:
             return {"object": None, "message": f"support not checked: {exc}"}
     height = view.height if view.ground is None else view.height + view.ground

@@ -7,7 +7,8 @@ frame is resampled into the same *metric* view before the network sees it:
 1. the depth is deprojected with the camera intrinsics (range images, as Cornell's, are turned
    into z-depth first);
 2. the support plane (table, bin floor) is fitted robustly (RANSAC, then least squares on the
-   inliers);
+   inliers) — or, for a fixed camera (``table=``, :class:`PlaneCache`), the plane kept from
+   an earlier frame is reused while the frame passes a cheap check against it;
 3. the points are splatted orthographically onto that plane at a fixed resolution (metres per
    pixel, :data:`DEFAULT_RESOLUTION`): each map pixel keeps the *highest* point that falls in
    it (what a camera straight above would see), its height above the plane and its colour;
@@ -42,7 +43,8 @@ from egagrasp.grasp import geometry
 from egagrasp.grasp.gripper import finger_clear, widen_until_clear  # re-exported
 
 __all__ = [
-    "DEFAULT_RESOLUTION", "HEIGHT_RANGE", "SupportPlane", "TopDownView", "Workspace",
+    "DEFAULT_RESOLUTION", "HEIGHT_RANGE", "PlaneCache", "SupportPlane", "TopDownView",
+    "Workspace",
     "finger_clear", "fit_plane", "range_to_z", "topdown_view", "widen_until_clear",
 ]
 
@@ -222,17 +224,193 @@ def fit_table(depth: np.ndarray, intrinsics: CameraIntrinsics, depth_is_range: b
 
 
 def _fit_pixels(zs: np.ndarray, flat: np.ndarray, stride: int, k: CameraIntrinsics,
-                rng: np.random.Generator | None, bend: bool = True, sample: int = 4000
-                ) -> SupportPlane:
+                rng: np.random.Generator | None, bend: bool = True, sample: int = 4000,
+                table: PlaneCache | None = None, key: tuple = ()) -> SupportPlane:
     """:func:`fit_plane` of the points of sub-grid pixels ``flat`` (as
     :func:`_deproject_flat`), deprojecting only the ``sample`` it draws: the same random
-    draws, so the same plane as fitting all the deprojected points."""
+    draws, so the same plane as fitting all the deprojected points.  ``table``: keep the
+    plane and the table pixels of its sample there (under ``key``) for the next frames."""
     if len(flat) < 3:
         raise ValueError("too few valid depth points to fit the support plane (need ≥ 3)")
     rng = rng if rng is not None else np.random.default_rng(0)
     pick = rng.choice(len(flat), size=min(sample, len(flat)), replace=False)
-    sub, _, _ = _deproject_flat(zs, flat[pick], stride, k)
-    return _fit_sample(sub, rng, bend=bend)
+    sub, rows, cols = _deproject_flat(zs, flat[pick], stride, k)
+    plane = _fit_sample(sub, rng, bend=bend)
+    if table is not None:
+        table.keep(plane, sub, rows, cols, k, key)
+    return plane
+
+
+#: :class:`PlaneCache`'s check: at most this many table pixels of the fit's sample are kept
+REUSE_SAMPLE = 1024
+#: keep the plane while at least this share of the kept table pixels that have depth in the
+#: new frame still lie within the RANSAC band (:data:`PLANE_THRESHOLD`) of it (1.0 at fit)
+REUSE_MIN_SHARE = 0.8
+#: … and the table under them moved by at most this (m): a plane fitted to their residuals,
+#: at the farthest of them
+REUSE_MAX_DRIFT = 0.003
+#: … and at least this share of them has a valid depth reading
+REUSE_MIN_VALID = 0.5
+#: the RANSAC inlier band of the plane fit (m)
+PLANE_THRESHOLD = 0.015
+
+
+class PlaneCache:
+    """The support plane of one fixed camera, kept between frames: :func:`topdown_view`
+    (``table=``) checks each new frame against it cheaply and fits a new one only where the
+    check fails.  The planner (:class:`egagrasp.plan.GraspPlanner`, hence ``run`` and
+    ``serve``) holds one; datasets and evaluation, whose frames are unrelated, pass none and
+    fit every frame.
+
+    The check (:meth:`check`): at fit time the first ``sample`` (:data:`REUSE_SAMPLE`) points
+    of the fit's random sample that lie within the RANSAC band (:data:`PLANE_THRESHOLD`,
+    1.5 cm) of the fitted surface are kept as pixels (the table's pixels: their share within
+    the band is 1 at fit time).  A new frame's depth is read at those pixels only and their
+    heights above the kept (bent) surface computed.  The plane is kept when
+
+    1. at least ``min_valid`` (:data:`REUSE_MIN_VALID`, 50 %) of them have a valid depth,
+    2. at least ``min_share`` (:data:`REUSE_MIN_SHARE`, 80 %) of those still lie within the
+       band (objects put on the table cover a few of them; a moved table takes them all out
+       of it), and
+    3. the *drift* — a least-squares plane ``a + b·x + c·y`` through the heights of those
+       inliers, minus the same fit at fit time (the bend leaves ~0.5 mm), evaluated at the
+       farthest of them — is at most ``max_drift``
+       (:data:`REUSE_MAX_DRIFT`, 3 mm): a table raised or lowered by ≥ 3 mm, or tilted by
+       ≥ about 0.5° over a 40 cm view, is refitted.
+
+    Otherwise the frame is fitted as without a cache (the same random draws, so the same
+    plane as a fresh fit) and the new plane and its pixels are kept.  A kept plane is also
+    dropped for a frame of another camera (intrinsics, image size, range vs z-depth) or
+    workspace.  Where the plane is kept the map's heights differ from a fresh fit's by about
+    the drift the check allows (≤ 3 mm + the fit's own frame-to-frame noise).  The check
+    reads ``sample`` depth values and solves one 3×3 system; a fit deprojects 4,000 points
+    and scores each against 256 hypotheses.  The kept plane also keeps the per-pixel
+    projection factors of its sub-grid (:meth:`grid_terms`; the same values).
+
+    Attributes:
+        plane: the kept :class:`SupportPlane` (None before the first fit).
+        fitted, kept: how many frames fitted a plane / reused the kept one.
+        last: what the last frame did: ``plane`` (``"fitted"`` or ``"kept"``), ``why`` (the
+            failed condition of a refit), ``points`` (depth readings the check took),
+            ``share`` and ``drift_m`` where measured.
+    """
+
+    def __init__(self, sample: int = REUSE_SAMPLE, min_share: float = REUSE_MIN_SHARE,
+                 max_drift: float = REUSE_MAX_DRIFT, min_valid: float = REUSE_MIN_VALID,
+                 threshold: float = PLANE_THRESHOLD) -> None:
+        if int(sample) < 16:
+            raise ValueError(f"sample must be ≥ 16 table pixels, got {sample}")
+        if not (0 < min_share <= 1 and 0 < min_valid <= 1):
+            raise ValueError(f"min_share and min_valid are shares in (0, 1], got {min_share}, "
+                             f"{min_valid}")
+        if not (max_drift > 0 and threshold > 0):
+            raise ValueError(f"max_drift and threshold must be positive metres, got "
+                             f"{max_drift}, {threshold}")
+        self.sample, self.min_share, self.min_valid = int(sample), min_share, min_valid
+        self.max_drift, self.threshold = float(max_drift), float(threshold)
+        self.plane: SupportPlane | None = None
+        self.fitted = self.kept = 0
+        self.last: dict[str, Any] = {}
+        self._key: tuple = ()
+        self._rows = self._cols = np.zeros(0, np.int64)
+        self._coef = np.zeros((0, 3))
+        self._tilt0 = np.zeros(3)
+        self._terms: tuple | None = None
+
+    def clear(self) -> None:
+        """Forget the kept plane (the next frame is fitted)."""
+        self.plane, self._key, self._terms = None, (), None
+        self._rows = self._cols = np.zeros(0, np.int64)
+        self._coef = np.zeros((0, 3))
+
+    def keep(self, plane: SupportPlane, p_camera: np.ndarray, rows: np.ndarray,
+             cols: np.ndarray, k: CameraIntrinsics, key: tuple = ()) -> None:
+        """Keep ``plane``, fitted to the points ``p_camera`` (N, 3) of pixels (``rows``,
+        ``cols``, full-image), and the first :attr:`sample` of them within the band."""
+        self.fitted += 1
+        self.last = {**self.last, "plane": "fitted"}
+        inl = np.flatnonzero(np.abs(plane.height(p_camera)) < self.threshold)[:self.sample]
+        if len(inl) < 16:  # nothing to check a next frame against: fit every frame
+            self.clear()
+            return
+        r, c = rows[inl], cols[inl]
+        rays = np.column_stack([(c - k.cx) / k.fx, (r - k.cy) / k.fy, np.ones(len(r))])
+        # per pixel: plane x, plane y and n·p of its point, per metre of z
+        self._coef = rays @ _plane_axes(plane.normal).T
+        self._rows, self._cols = r, c
+        self.plane, self._key, self._terms = plane, key, None
+        # the residual tilt of these pixels at fit time (the bend's fit leaves ~0.5 mm):
+        # the drift is measured from it, so the fitted frame itself has none
+        z = p_camera[inl, 2]
+        self._tilt0 = self._residual_tilt(z * self._coef[:, 0], z * self._coef[:, 1],
+                                          plane.height(p_camera[inl]))[1]
+
+    def _residual_tilt(self, x: np.ndarray, y: np.ndarray, h: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) terms [1, x, y] and the least-squares ``a, b, c`` of ``h ≈ a + b·x + c·y``
+        (3×3 normal equations)."""
+        a = np.column_stack([np.ones(len(x)), x, y])
+        return a, _lstsq_small(a, h)
+
+    def grid_terms(self, shape: tuple[int, int], stride: int, k: CameraIntrinsics,
+                   axes: np.ndarray) -> tuple:
+        """:func:`_grid_terms` of the kept plane for a ``stride``-th sub-grid of ``shape``,
+        computed once per plane, grid and camera (the last one only)."""
+        key = (tuple(shape), int(stride), (k.fx, k.fy, k.cx, k.cy))
+        if self._terms is None or self._terms[0] != key:
+            self._terms = (key, _grid_terms(shape, stride, k, self.plane, axes))
+        return self._terms[1]
+
+    def check(self, z: np.ndarray, valid: np.ndarray, key: tuple = ()
+              ) -> SupportPlane | None:
+        """The kept plane if the frame (full-resolution z-depth ``z`` m and its ``valid``
+        mask, as :func:`topdown_view` reads them) still fits it (class doc), else None (and
+        ``last["why"]`` says which condition failed)."""
+        self.last = {"plane": "fitted", "points": 0}
+        if self.plane is None:
+            self.last["why"] = "no plane kept yet"
+            return None
+        if key != self._key:
+            self.last["why"] = "another camera or workspace"
+            return None
+        n = len(self._rows)
+        ok = valid[self._rows, self._cols]
+        zz = z[self._rows, self._cols][ok].astype(np.float64)
+        self.last["points"] = n
+        if len(zz) < self.min_valid * n:
+            self.last["why"] = (f"{len(zz)} of the {n} table pixels have depth (< "
+                                f"{self.min_valid:.0%})")
+            return None
+        cf = self._coef[ok]
+        x, y = zz * cf[:, 0], zz * cf[:, 1]
+        h = zz * cf[:, 2] + self.plane.offset - self.plane.bend(x, y)
+        inl = np.abs(h) < self.threshold
+        share = float(inl.mean())
+        self.last["share"] = round(share, 4)
+        if share < self.min_share:
+            self.last["why"] = (f"{share:.0%} of the table pixels lie within "
+                                f"{1000 * self.threshold:g} mm of the kept plane (< "
+                                f"{self.min_share:.0%})")
+            return None
+        a, tilt = self._residual_tilt(x[inl], y[inl], h[inl])
+        drift = float(np.abs(a @ (tilt - self._tilt0)).max())
+        self.last["drift_m"] = round(drift, 5)
+        if drift > self.max_drift:
+            self.last["why"] = (f"the table moved by {1000 * drift:.1f} mm under the kept "
+                                f"plane (> {1000 * self.max_drift:g} mm)")
+            return None
+        self.kept += 1
+        self.last["plane"] = "kept"
+        return self.plane
+
+
+def _cache_key(k: CameraIntrinsics, shape: tuple[int, ...], depth_is_range: bool,
+               workspace: Workspace | None) -> tuple:
+    """What a kept plane belongs to: the camera, the image size, the depth's kind and the
+    workspace (its boxes, and its mask by identity: the planner passes the same array)."""
+    ws = None if workspace is None else (workspace.box_px, workspace.box_m,
+                                         None if workspace.mask is None else id(workspace.mask))
+    return ((k.fx, k.fy, k.cx, k.cy, k.width, k.height), tuple(shape), bool(depth_is_range), ws)
 
 
 def table_summary(plane: SupportPlane, views: dict[str, tuple[float, float]] | None
@@ -618,18 +796,16 @@ def _nearest_source(known: np.ndarray) -> np.ndarray:
     return (ri * known.shape[1] + ci).reshape(-1)
 
 
-def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrinsics,
-                  plane: SupportPlane, axes: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The points of the ``stride``-th sub-grid ``zs`` where ``mask`` that lie on or above
-    the support (height above ``HEIGHT_RANGE[0]`` and below 1 m) → (x, y plane coordinates,
-    height, flat sub-grid index), row-major.  A point's coordinates are z · (a per-column
-    term + a per-row term), so the whole grid costs a few passes; float64 throughout (the
-    map cell of a point is a rounding of x, y)."""
-    hs, ws = zs.shape
+def _grid_terms(shape: tuple[int, int], stride: int, k: CameraIntrinsics,
+                plane: SupportPlane, axes: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """The per-pixel factors of :func:`_project_grid` for a ``stride``-th sub-grid of
+    ``shape`` (H, W): ``(L, Q, X, Y)`` (each H×W float64, ``Q`` None for a flat surface) with
+    height = offset − c0 + z·(L − z·Q), x = z·X, y = z·Y.  They depend on the camera and the
+    plane only, so a kept plane (:class:`PlaneCache`) keeps them too."""
+    hs, ws = shape
     cu = (np.arange(ws) * stride - k.cx) / k.fx  # x / z of each column
     rv = (np.arange(hs) * stride - k.cy) / k.fy  # y / z of each row
-    z = zs.astype(np.float64)
     # x = z·X, y = z·Y with X = a[c] + b[r], Y = e[c] + f[r]; the flat height z·N + offset
     a, b = cu * axes[0, 0] + axes[0, 2], rv * axes[0, 1]
     e, f = cu * axes[1, 0] + axes[1, 2], rv * axes[1, 1]
@@ -640,22 +816,45 @@ def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrin
     lc, lr = nc - c1 * a - c2 * e, nr - c1 * b - c2 * f
     with np.errstate(invalid="ignore", over="ignore"):
         hg = np.add.outer(lr, lc)
+        q = None
         if c3 or c4 or c5:
             q = np.add.outer(c3 * b * b + c4 * b * f + c5 * f * f,
                              c3 * a * a + c4 * a * e + c5 * e * e)
             q += np.multiply.outer(2 * c3 * b + c4 * f, a)
             q += np.multiply.outer(c4 * b + 2 * c5 * f, e)
-            q *= z
-            hg -= q
+        return hg, q, np.add.outer(b, a), np.add.outer(f, e)
+
+
+def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrinsics,
+                  plane: SupportPlane, axes: np.ndarray,
+                  terms: tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]
+                  | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The points of the ``stride``-th sub-grid ``zs`` where ``mask`` that lie on or above
+    the support (height above ``HEIGHT_RANGE[0]`` and below 1 m) → (x, y plane coordinates,
+    height, flat sub-grid index), row-major.  A point's coordinates are z · (a per-column
+    term + a per-row term), so the whole grid costs a few passes; float64 throughout (the
+    map cell of a point is a rounding of x, y).  ``terms``: :func:`_grid_terms` of this
+    grid, kept from an earlier frame (not modified); the same values either way."""
+    own = terms is None
+    hg, q, xg, yg = _grid_terms(zs.shape, stride, k, plane, axes) if own else terms
+    z = zs.astype(np.float64)
+    with np.errstate(invalid="ignore", over="ignore"):
+        if q is not None:
+            if own:
+                q *= z
+                hg -= q
+            else:
+                hg = hg - q * z
+        elif not own:
+            hg = hg.copy()
         hg *= z
-        hg += plane.offset - c0
+        hg += plane.offset - plane.curve[0]
         keep = mask & (hg > HEIGHT_RANGE[0]) & (hg < 1.0)
         idx = np.flatnonzero(keep)
-        x = np.add.outer(b, a)
-        x *= z
-        y = np.add.outer(f, e)
-        y *= z
-    return x.reshape(-1)[idx], y.reshape(-1)[idx], hg.reshape(-1)[idx], idx
+        zk = z.reshape(-1)[idx]
+        x = xg.reshape(-1)[idx] * zk
+        y = yg.reshape(-1)[idx] * zk
+    return x, y, hg.reshape(-1)[idx], idx
 
 
 def _diamond(radius: int) -> np.ndarray:
@@ -737,8 +936,8 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
                  rgb: np.ndarray | None = None, resolution: float = DEFAULT_RESOLUTION,
                  depth_is_range: bool = False, workspace: Workspace | None = None,
                  plane: SupportPlane | None = None, margin: int = 8,
-                 rng: np.random.Generator | None = None, ground: str = "plane"
-                 ) -> TopDownView:
+                 rng: np.random.Generator | None = None, ground: str = "plane",
+                 table: PlaneCache | None = None) -> TopDownView:
     """Render the metric top-down view of one RGB-D frame (module doc).
 
     Args:
@@ -751,6 +950,9 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
         margin: map pixels added around the observed footprint.
         ground: ``plane`` = heights above the fitted (bent) plane; ``local`` = above the
             :func:`local_ground` under each pixel (``view.ground`` keeps it).
+        table: a :class:`PlaneCache` of a fixed camera: its kept plane is used where the
+            frame passes its cheap check, else the frame is fitted and the new plane kept
+            (``plane=`` takes precedence).  None = fit every frame (datasets, evaluation).
 
     Raises:
         ValueError: wrong shapes, too few valid depth pixels, or no support plane.
@@ -780,13 +982,21 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
     zs, vs = z[::stride, ::stride], valid[::stride, ::stride]
     src_mask = workspace.source_mask(d.shape) if workspace is not None else None
     ms = None if src_mask is None else src_mask[::stride, ::stride]
+    if plane is None and table is not None:  # a fixed camera: is the kept plane still good?
+        key = _cache_key(intrinsics, d.shape, depth_is_range, workspace)
+        plane = table.check(z, valid, key)
     if plane is None:
         flat = np.flatnonzero(vs)  # the points, in _deproject_grid's order
         fit = flat if ms is None else flat[ms.reshape(-1)[flat]]
-        plane = _fit_pixels(zs, fit if len(fit) >= 3 else flat, stride, intrinsics, rng)
+        plane = _fit_pixels(zs, fit if len(fit) >= 3 else flat, stride, intrinsics, rng,
+                            table=table, key=key if table is not None else ())
     axes = _plane_axes(plane.normal)
+    # a kept plane keeps the per-pixel projection factors of its grid too (from its first
+    # reuse on: a frame that fits its plane computes them as ever)
+    terms = table.grid_terms(zs.shape, stride, intrinsics, axes) if table is not None \
+        and plane is table.plane and table.last.get("plane") == "kept" else None
     x, y, h, idx = _project_grid(zs, vs if ms is None else vs & ms, stride, intrinsics,
-                                 plane, axes)
+                                 plane, axes, terms)
     # the footprint: points on or above the plane (the floor beyond a table is left out)
     if workspace is not None and workspace.box_m is not None:
         x0, y0, x1, y1 = workspace.box_m

@@ -39,6 +39,18 @@ def _median(xs: list[float]) -> float:
     return round(statistics.median(xs), 1)
 
 
+def _time_kept(t: dict[str, list[float]], build: Any, predictor: Any, kept: Any,
+               rgb: Any, depth: Any, k: Any, is_range: bool) -> None:
+    """Time the view and the prediction of a frame whose plane ``kept`` holds (appended to
+    ``t["view_kept"]``, ``t["predict_kept"]``, ms)."""
+    prep = predictor.preprocessing
+    t0 = time.perf_counter()
+    build(depth, k, rgb, prep.resolution, is_range, ground=prep.ground, table=kept)
+    t["view_kept"].append(1000 * (time.perf_counter() - t0))
+    p = predictor.predict(rgb, depth, top_k=5, camera=k, depth_is_range=is_range, table=kept)
+    t["predict_kept"].append(p.ms_total)
+
+
 def bench_camera(samples: str | Path, weights: str | None = None, repeats: int = 3,
                  model: Any = None) -> tuple[list[dict[str, Any]], str]:
     """Rows (one per frame) and the markdown section of ``egagrasp bench camera``
@@ -47,7 +59,10 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
     Every figure is measured for the current view (:mod:`egagrasp.topdown`) and for the
     frozen copy of the view before issue 26 (:mod:`egagrasp.bench.topdown_reference`) in the
     same run, interleaved (the order alternating between repeats), so their ratio holds on a
-    busy machine too; the old predict is the same predictor with the old view patched in."""
+    busy machine too; the old predict is the same predictor with the old view patched in.
+    The new view and predict are also timed with the frame's plane kept
+    (:class:`egagrasp.topdown.PlaneCache`, as the planner of a fixed camera does: the cheap
+    check instead of the fit), alternating before and after the fitted ones."""
     from egagrasp import models, topdown
     from egagrasp.bench import topdown_reference as old
     from egagrasp.bench.report import describe_machine
@@ -61,6 +76,9 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
         raise ValueError(f"{weights} is not a camera-aware (topdown) model")
     predictor = Predictor(net)
     new_view = topdown.topdown_view
+    # a fixed camera's planner keeps the plane (topdown.PlaneCache): each frame is timed
+    # again with the plane fitted to it kept, i.e. only the cheap check instead of the fit
+    kept = topdown.PlaneCache()
     impls = {"old": (old.fit_table, old.topdown_view), "new": (topdown.fit_table, new_view)}
     rows = []
     try:
@@ -69,12 +87,18 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
             view = new_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground)
             t: dict[str, list[float]] = {f"{w}_{v}": [] for w in ("table", "view", "predict")
                                          for v in impls}
+            t.update(view_kept=[], predict_kept=[])
+            kept.clear()
+            new_view(depth, k, rgb_in, prep.resolution, is_range, ground=prep.ground,
+                     table=kept)  # fits and keeps this frame's plane
             parts = []
             for which in impls:  # warm both
                 topdown.topdown_view = impls[which][1]
                 predictor.predict(rgb_in, depth, top_k=5, camera=k, depth_is_range=is_range)
             for i in range(max(1, repeats)):
                 for which in (("old", "new") if i % 2 == 0 else ("new", "old")):
+                    if which == "new" and i % 2:  # kept before or after fitted, alternating
+                        _time_kept(t, new_view, predictor, kept, rgb_in, depth, k, is_range)
                     fit, build = impls[which]
                     t0 = time.perf_counter()
                     fit(depth, k, is_range)  # capture's set-up check (plane only, no view)
@@ -90,6 +114,11 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
                     if which == "new":
                         parts.append((p.ms_preprocess, p.ms_network, p.ms_postprocess))
                     topdown.topdown_view = new_view
+                    if which == "new" and not i % 2:
+                        _time_kept(t, new_view, predictor, kept, rgb_in, depth, k, is_range)
+            if kept.last.get("plane") != "kept":
+                raise RuntimeError(f"{label}: the kept plane failed its own frame's check "
+                                   f"({kept.last.get('why')})")
             med = [statistics.median(x) for x in zip(*parts, strict=True)]
             row = {"frame": label, "source": f"{k.width}×{k.height}",
                    "view": f"{view.shape[1]}×{view.shape[0]}",
@@ -112,14 +141,20 @@ def bench_camera(samples: str | Path, weights: str | None = None, repeats: int =
           "*table check* = `capture`'s plane fit alone (`topdown.fit_table`).  *old* = the "
           "view before issue 26 (`egagrasp.bench.topdown_reference`, kept as the reference), "
           "*new* = `egagrasp.topdown`, measured in the same run, interleaved; new/old = the "
-          "ratio of the medians.", "",
+          "ratio of the medians.  *plane kept* = the new view and predict of the same "
+          "frame with its plane kept (`topdown.PlaneCache`, what `run` and `serve` do for "
+          "a fixed camera: the cheap check of the kept plane instead of the fit), measured "
+          "in the same run.", "",
           "| frame | source | view | table tilt / distance | table check old → new (ms) | "
-          "view old → new (ms) | view new/old | predict old → new (ms) | new predict: "
-          "prep + network + post |", "|---|---|---|---|---:|---:|---:|---:|---|"]
+          "view old → new (ms) | view new/old | view new, plane fitted → kept (ms) | "
+          "predict old → new (ms) | predict new, plane kept (ms) | new predict: "
+          "prep + network + post |", "|---|---|---|---|---:|---:|---:|---:|---:|---:|---|"]
     for r in rows:
         md.append(f"| {r['frame']} | {r['source']} | {r['view']} | {r['tilt_deg']}° / "
                   f"{r['distance_m']} m | {r['ms_table_old']} → {r['ms_table_new']} | "
                   f"{r['ms_view_old']} → **{r['ms_view_new']}** | {r['ratio_view']:.3f} | "
+                  f"{r['ms_view_new']} → **{r['ms_view_kept']}** | "
                   f"{r['ms_predict_old']} → **{r['ms_predict_new']}** | "
+                  f"**{r['ms_predict_kept']}** | "
                   f"{r['ms_preprocess']} + {r['ms_network']} + {r['ms_postprocess']} |")
     return rows, "\n".join(md)

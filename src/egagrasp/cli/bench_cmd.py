@@ -60,7 +60,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     sv.set_defaults(func=_service)
 
     cm = bsub.add_parser("camera", help="camera-aware path on the real sample frames: ms to "
-                         "build the top-down view and to predict, per camera")
+                         "build the top-down view and to predict, per camera, with the plane "
+                         "fitted and kept")
     cm.add_argument("--samples", default=None,
                     help="sample data folder (default $EGAGRASP_SAMPLES or ../shared/data)")
     from egagrasp.cli.weights_options import add_weights_arguments as _weights

@@ -51,6 +51,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-support-check", action="store_true",
                    help="plan even where nothing stands above the fitted support: for "
                         "glassware, which a depth camera barely sees (docs/model-card.md)")
+    p.add_argument("--refit-table", action="store_true",
+                   help="fit the table plane on every frame (default: keep it while each "
+                        "new frame passes a cheap check, as for a fixed camera; "
+                        "docs/camera-aware.md)")
     p.add_argument("--explore", type=float, default=None, metavar="P",
                    help="collect training data with exploration: each attempt tries the "
                         "top-k grasps in a random order with probability P (default 0; "
@@ -190,7 +194,8 @@ def run(args: Any) -> int:
             calibration.mode == "eye_to_hand" else None
         planner = GraspPlanner(predictor, camera.intrinsics, T, top_k=args.top_k,
                                approach=args.approach, workspace_mask=mask,
-                               require_object=not args.no_support_check)
+                               require_object=not args.no_support_check,
+                               reuse_plane=not getattr(args, "refit_table", False))
         if robot_kind == "ur":
             _confirm(args, limits)
         robot = open_robot(args.robot, args, cell_cfg, limits, sim_cell)

@@ -431,8 +431,8 @@ class NetworkInput:
 
 def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
                camera: Any = None, workspace: Workspace | None = None, *,
-               window: CropWindow | None = None, depth_is_range: bool = False
-               ) -> NetworkInput:
+               window: CropWindow | None = None, depth_is_range: bool = False,
+               table: Any = None) -> NetworkInput:
     """A camera frame → the network's input and the way back to the frame's pixels: the one
     path the :class:`~egagrasp.engine.predict.Predictor` and the datasets take.
 
@@ -449,6 +449,9 @@ def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preproces
             dataset's crop grown by the augmentation margin).
         depth_is_range: top-down models: ``depth`` holds distances from the camera centre
             (Cornell's d.tiff), not z-depth.
+        table: top-down models: a :class:`~egagrasp.topdown.PlaneCache` of a fixed camera
+            (the planner's): its kept support plane is reused where the frame passes its
+            check.  None (the datasets' frames are unrelated) = fit every frame.
 
     Returns:
         a :class:`NetworkInput`: ``.tensor()`` is the network input, ``.to_source(grasps)``
@@ -461,7 +464,7 @@ def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preproces
     """
     rgb, depth = check_inputs(rgb, depth, prep)
     if prep.view == "topdown":
-        return _view_input(rgb, depth, prep, camera, workspace, depth_is_range)
+        return _view_input(rgb, depth, prep, camera, workspace, depth_is_range, table)
     if window is None:
         window = crop_window(rgb.shape if rgb is not None else depth.shape, prep)
     rgb_c, depth_c = crop_inputs(rgb, depth, window, prep)
@@ -469,8 +472,8 @@ def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preproces
 
 
 def _view_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
-                camera: Any, workspace: Workspace | None, depth_is_range: bool
-                ) -> NetworkInput:
+                camera: Any, workspace: Workspace | None, depth_is_range: bool,
+                table: Any = None) -> NetworkInput:
     """Checked inputs of a top-down model → its :class:`NetworkInput` (the whole view)."""
     # imported at each call (not at the top): ``egagrasp bench camera`` and the tests swap
     # the reference view builder in as ``egagrasp.topdown.topdown_view``
@@ -484,8 +487,10 @@ def _view_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preproce
                          "intrinsics (camera=…, or --camera camera.json)")
     k = camera if isinstance(camera, CameraIntrinsics) else CameraIntrinsics.from_dict(
         dict(camera))
+    # ``table`` only when given: the reference view builder swapped in has no such option
     view = topdown_view(depth, k, rgb if needs_rgb(prep) else None,
                         resolution=prep.resolution, depth_is_range=depth_is_range,
-                        workspace=workspace, ground=prep.ground)
+                        workspace=workspace, ground=prep.ground,
+                        **({} if table is None else {"table": table}))
     side = max(view.shape)
     return NetworkInput(view.rgb, view.height, CropWindow(0, 0, side, side), prep, view)

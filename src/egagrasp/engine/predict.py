@@ -252,7 +252,7 @@ class Predictor:
     def predict(self, rgb: np.ndarray | None, depth: np.ndarray | None, top_k: int = 5,
                 window: CropWindow | None = None, camera: Any = None,
                 workspace: Any = None, depth_is_range: bool = False,
-                collision_check: bool | None = None) -> Prediction:
+                collision_check: bool | None = None, table: Any = None) -> Prediction:
         """Grasps of one frame.
 
         Args:
@@ -271,6 +271,10 @@ class Predictor:
                 d.tiff), not z-depth (topdown only).
             collision_check: this call's override of the predictor's ``collision_check``
                 (topdown only; the grasp planners of the simulator and the robot turn it on).
+            table: a :class:`~egagrasp.topdown.PlaneCache` of a fixed camera: the support
+                plane it keeps is reused while the frame passes its check (topdown only; the
+                grasp planner of ``run`` and ``serve`` holds one).  None = fit every frame,
+                as for unrelated frames (evaluation).
 
         Raises:
             ValueError: a wrong shape or dtype (the message names the argument), no valid
@@ -284,7 +288,8 @@ class Predictor:
         depth = _check_image(depth, "depth", "depth")
         if prep.view == "topdown":
             check = self.collision_check if collision_check is None else bool(collision_check)
-            inp = make_input(rgb, depth, prep, camera, workspace, depth_is_range=depth_is_range)
+            inp = make_input(rgb, depth, prep, camera, workspace, depth_is_range=depth_is_range,
+                             table=table)
             return self._predict_topdown(inp, int(top_k), t0, check)
         if window is not None and (not isinstance(window, CropWindow)
                                    or window.output != prep.input_size):
@@ -356,12 +361,13 @@ class Predictor:
 
 
 def camera_kwargs(predictor: Any, intrinsics: Any, workspace: Any = None,
-                  depth_is_range: bool = False, collision_check: bool | None = None
-                  ) -> dict[str, Any]:
+                  depth_is_range: bool = False, collision_check: bool | None = None,
+                  table: Any = None) -> dict[str, Any]:
     """Keyword arguments that give ``predictor.predict`` the camera when its model is
     camera-aware (``topdown``); empty for crop models and for plain callables, so callers can
     pass them to any predictor.  ``collision_check=True``: the caller executes the grasp with
-    a parallel-jaw gripper and wants grasps whose fingers have room (planners)."""
+    a parallel-jaw gripper and wants grasps whose fingers have room (planners); ``table``: a
+    :class:`~egagrasp.topdown.PlaneCache` (a fixed camera's kept support plane)."""
     prep = getattr(predictor, "preprocessing", None)
     if getattr(prep, "view", "crop") != "topdown":
         return {}
@@ -370,6 +376,8 @@ def camera_kwargs(predictor: Any, intrinsics: Any, workspace: Any = None,
         out["collision_check"] = collision_check
     if workspace is not None:
         out["workspace"] = workspace
+    if table is not None:
+        out["table"] = table
     return out
 
 

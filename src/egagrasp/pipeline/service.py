@@ -372,7 +372,7 @@ class _Slots:
 def create_app(predictor: Any, T_base_camera: np.ndarray | None = None, top_k: int = 5,
                limits: ServiceLimits | None = None, approach: Literal["auto", "vertical",
                                                                        "camera"] = "auto",
-               info: dict[str, Any] | None = None) -> Any:
+               info: dict[str, Any] | None = None, reuse_plane: bool = True) -> Any:
     """The FastAPI application (module doc).
 
     Args:
@@ -382,6 +382,11 @@ def create_app(predictor: Any, T_base_camera: np.ndarray | None = None, top_k: i
         limits: :class:`ServiceLimits`.
         approach: the planner's approach (see :class:`~egagrasp.pipeline.planner.GraspPlanner`).
         info: extra entries for ``GET /info`` (e.g. the weights file).
+        reuse_plane: keep the support plane fitted to one request's frame for the next
+            requests from the same camera (the same intrinsics and image size), refitting
+            only where a frame fails the cheap check of :class:`egagrasp.topdown.PlaneCache`
+            (the response's ``table.plane`` says ``kept`` or ``fitted``); False = fit every
+            frame (clients whose camera or table moves between requests).
     """
     fastapi = require("fastapi", "serve")
     from fastapi.responses import JSONResponse
@@ -420,6 +425,13 @@ def create_app(predictor: Any, T_base_camera: np.ndarray | None = None, top_k: i
                 "limits": limits.to_dict(), **(info or {})}
 
     slots = _Slots(limits.max_pending, limits.max_queued)
+    # one kept plane for all requests (planning is serialised by ``lock``); a request from
+    # another camera refits it (the cache's key)
+    table: Any = False
+    if reuse_plane:
+        from egagrasp.topdown import PlaneCache
+
+        table = PlaneCache()
 
     def answer(raw: list[bytes]) -> dict[str, Any]:
         body = parse_body(raw.pop())  # the bytes are dropped once parsed
@@ -449,7 +461,8 @@ def create_app(predictor: Any, T_base_camera: np.ndarray | None = None, top_k: i
         except ValueError as exc:
             raise RequestError(str(exc)) from None
         del rgb, depth
-        planner = GraspPlanner(predictor, intrinsics, T_base_camera, top_k=k, approach=approach)
+        planner = GraspPlanner(predictor, intrinsics, T_base_camera, top_k=k, approach=approach,
+                               reuse_plane=table)
         with lock:
             try:
                 plan = planner.plan(frame)
