@@ -72,6 +72,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="share of the training crops of a camera-aware model centred anywhere "
                         "in the view instead of on a label (few-shot default "
                         "0.5: the rest of a real frame, where the search also runs)")
+    g.add_argument("--replay", metavar="DIR",
+                   help="a folder of simulated frames (e.g. egagrasp sim generate --objects "
+                        "train) replayed with the real ones, against forgetting: "
+                        "recommended below 20 frames (docs/training.md)")
+    g.add_argument("--replay-frames", type=int, metavar="N",
+                   help="how many of its frames train with the real ones every epoch "
+                        "(default 4 per training frame)")
     g = p.add_argument_group("run")
     g.add_argument("--out", help="run folder to create (checkpoints, logs)")
     g.add_argument("--config", help="YAML or TOML file of options (see docs/training.md)")
@@ -94,7 +101,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 DIRECT = ("dataset", "root", "split", "folds", "fold", "val_fraction", "input_size", "crop",
           "augment", "cache_dir", "model", "epochs", "batch_size", "lr", "scheduler", "out",
           "device", "amp", "seed", "num_workers", "progress", "tensorboard", "init",
-          "freeze_encoder_epochs")
+          "freeze_encoder_epochs", "replay", "replay_frames")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -123,6 +130,12 @@ def config_from_args(args: argparse.Namespace):
     elif "out" not in base and args.out is None:
         raise ConfigError("--out RUN_DIR is required (the folder for checkpoints and logs)")
     cfg = TrainConfig.from_dict(base, **overrides)
+    if cfg.replay is not None and cfg.init is None:
+        raise ConfigError("--replay goes with --init (replayed frames keep a fine-tune from "
+                          "forgetting what its starting model learnt)")
+    if cfg.replay is not None and not os.path.isdir(cfg.replay):
+        raise ConfigError(f"--replay {cfg.replay}: not a folder (a frame folder of simulated "
+                          "frames, e.g. from egagrasp sim generate)")
     if cfg.init is not None and not args.resume:
         # the options not given take the few-shot recipe (engine.recipe: the same for
         # train(TrainConfig(init=...)) from Python)

@@ -152,6 +152,12 @@ class TrainConfig:
     #: train on this many images of the training split only (a seeded, nested subset: the
     #: data-size curve); None = all
     train_images: int | None = None
+    #: a fine-tune's replayed frames (issue 23): a folder dataset of simulated frames (e.g.
+    #: ``egagrasp sim generate``) whose ``replay_frames`` items (default
+    #: :data:`egagrasp.engine.datasets.REPLAY_PER_FRAME` per training frame) train with the
+    #: real ones every epoch, against forgetting what the starting model knew; None = none
+    replay: str | None = None
+    replay_frames: int | None = None
 
     def __post_init__(self) -> None:
         self._move_legacy_extra()
@@ -179,6 +185,11 @@ class TrainConfig:
                 or self.train_images < 1):
             raise ConfigError(f"train_images must be an integer >= 1 (or null for all); got "
                               f"{self.train_images!r}")
+        if self.replay_frames is not None and (
+                isinstance(self.replay_frames, bool) or not isinstance(self.replay_frames, int)
+                or self.replay_frames < 1):
+            raise ConfigError(f"replay_frames must be an integer >= 1 (or null for the "
+                              f"default); got {self.replay_frames!r}")
         if self.fold >= self.folds:
             raise ConfigError(f"fold must be in 0..{self.folds - 1} (folds={self.folds}); "
                               f"got {self.fold}")
@@ -226,7 +237,7 @@ class TrainConfig:
                                   f"{', '.join(known)}") from None
             except ValueError as exc:
                 raise ConfigError(f"augment_options: {exc}") from None
-        for name in ("root", "cache_dir", "resume", "init"):
+        for name in ("root", "cache_dir", "resume", "init", "replay"):
             value = getattr(self, name)
             if value is not None:
                 setattr(self, name, os.fspath(value))

@@ -66,6 +66,60 @@ def open_datasets(cfg: TrainConfig, *, augment: bool = True, cache: bool = True,
     return TrainData(prep, train, plain)
 
 
+#: replayed simulated frames per real training frame (``TrainConfig.replay``): 40 for 10
+#: measured on object-wise folds of 50 Cornell frames (docs/model-card.md, issue 23)
+REPLAY_PER_FRAME = 4
+
+
+class ReplayConcat:
+    """The training set of a fine-tune with replay: the real items ``0…n−1`` (``real``),
+    then the replayed ones (``replay``); ``sample``/``[]`` dispatch by index."""
+
+    def __init__(self, real: Any, replay: Any) -> None:
+        self.real, self.replay = real, replay
+        self.n_real = len(real)
+        self.prep = getattr(real, "prep", None)
+        self.item_ids = [*getattr(real, "item_ids", []), *getattr(replay, "item_ids", [])]
+        self.object_ids = [*getattr(real, "object_ids", []),
+                           *getattr(replay, "object_ids", [])]
+
+    def __len__(self) -> int:
+        return self.n_real + len(self.replay)
+
+    def _at(self, i: int) -> tuple[Any, int]:
+        i = int(i)
+        return (self.real, i) if i < self.n_real else (self.replay, i - self.n_real)
+
+    def __getitem__(self, i: int) -> Any:
+        ds, j = self._at(i)
+        return ds[j]
+
+    def sample(self, i: int, rng: Any) -> Any:
+        ds, j = self._at(i)
+        return ds.sample(j, rng)
+
+
+def with_replay(cfg: TrainConfig, train: Any, n_train: int) -> tuple[Any, np.ndarray]:
+    """(``train`` with ``cfg.replay``'s frames after its items, their indices there): the
+    replayed frames are ``cfg.replay_frames`` (default :data:`REPLAY_PER_FRAME` ×
+    ``n_train``, at most the folder's) items of the folder, a seeded choice, augmented as the
+    training set is and read with its preprocessing."""
+    from egagrasp.data import open_dataset
+
+    prep = getattr(train, "prep", None) or preprocessing(cfg)
+    aug = augmentation(cfg)
+    opts = {"depth": "stereo", **({"cache_dir": cfg.cache_dir} if cfg.cache_dir else {})}
+    folder = open_dataset("folder", cfg.replay, prep=prep, augment=aug or False, **opts)
+    want = cfg.replay_frames or REPLAY_PER_FRAME * max(int(n_train), 1)
+    n = min(int(want), len(folder))
+    if n < 1:
+        raise ConfigError(f"replay {cfg.replay}: no labelled frames there")
+    pick = np.sort(np.random.default_rng([cfg.seed, 4231]).choice(len(folder), n,
+                                                                   replace=False))
+    combined = ReplayConcat(train, folder.subset(pick))
+    return combined, np.arange(combined.n_real, len(combined), dtype=np.int64)
+
+
 def open_eval_dataset(cfg: TrainConfig, cache: bool = True) -> Any:
     """``cfg``'s dataset without augmentation (evaluation, splits)."""
     return open_datasets(cfg, augment=False, cache=cache).eval

@@ -120,14 +120,14 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         if train_frames is None:
             fc = cfg.replace(folds=int(k), fold=fold, out=os.fspath(run), resume=resume)
             if lr_by_frames:
-                fc = fc.replace(lr=few_shot_lr(training_frames(fc)))
+                fc = fc.replace(lr=few_shot_lr(training_frames(fc), replay=fc.replay is not None))
             res = train(fc)
         else:  # the fold's training frames cut down, every one of them trains
             tr, plain, kept, test_idx = _fold_datasets(cfg, fold, int(k), int(train_frames))
             fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(run),
                              resume=resume)
             if lr_by_frames:
-                fc = fc.replace(lr=few_shot_lr(len(kept)))
+                fc = fc.replace(lr=few_shot_lr(len(kept), replay=fc.replay is not None))
             res = train(fc, dataset=tr, eval_dataset=plain)
         if res.interrupted:
             return {"interrupted": True, "folds_done": fold, "out": os.fspath(out)}
@@ -198,7 +198,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(fin),
                          resume=os.fspath(fin) if (fin / "last.pt").is_file() else None)
         if lr_by_frames:
-            fc = fc.replace(lr=few_shot_lr(training_frames(fc)))
+            fc = fc.replace(lr=few_shot_lr(training_frames(fc), replay=fc.replay is not None))
         log(f"final model on all frames: {fin}")
         res = train(fc)
         if res.interrupted:

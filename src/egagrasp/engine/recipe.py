@@ -56,8 +56,13 @@ FEW_SHOT_AUGMENT: dict[str, Any] = {"crop_anywhere": 0.5}
 INHERITED_LOSS = ("loss_quality", "loss_angle", "loss_width", "loss_positive_weight")
 
 
-def few_shot_lr(frames: int) -> float:
-    """The few-shot default learning rate for a fine-tune on ``frames`` training frames."""
+def few_shot_lr(frames: int, replay: bool = False) -> float:
+    """The few-shot default learning rate for a fine-tune on ``frames`` training frames:
+    1e-3, or :data:`FEW_SHOT_SMALL_LR` below :data:`FEW_SHOT_SMALL_FRAMES` frames unless
+    simulated frames are replayed with them (``replay``: 10 frames with 40 replayed gained
+    at 1e-3 where 10 alone lost; docs/model-card.md)."""
+    if replay:
+        return float(FEW_SHOT_DEFAULTS["lr"])
     return FEW_SHOT_SMALL_LR if int(frames) < FEW_SHOT_SMALL_FRAMES \
         else float(FEW_SHOT_DEFAULTS["lr"])
 
@@ -67,7 +72,8 @@ def with_few_shot_lr(cfg: TrainConfig) -> TrainConfig:
     (the dataset's folder is scanned, no image decoded)."""
     from .datasets import training_frames
 
-    return cfg if cfg.lr is not None else cfg.replace(lr=few_shot_lr(training_frames(cfg)))
+    return cfg if cfg.lr is not None else cfg.replace(
+        lr=few_shot_lr(training_frames(cfg), replay=cfg.replay is not None))
 
 
 def few_shot_config(cfg: TrainConfig, given: set[str]) -> TrainConfig:

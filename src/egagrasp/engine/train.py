@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
@@ -37,7 +38,7 @@ from egagrasp.errors import DatasetError
 from egagrasp.grasp.metric import FEW_IMAGES, accuracy_text
 
 from .config import ConfigError, TrainConfig
-from .datasets import default_workers, open_datasets, split_indices
+from .datasets import default_workers, open_datasets, split_indices, with_replay
 from .distributed import (
     DistContext,
     EpochSampler,
@@ -48,7 +49,7 @@ from .distributed import (
 )
 from .losses import grasp_loss
 from .optim import build_optimizer, build_scheduler, resolve_amp, restore_scheduler
-from .recipe import build_model, few_shot_lr, init_config
+from .recipe import FEW_SHOT_SMALL_FRAMES, build_model, few_shot_lr, init_config
 from .reproducibility import (
     SeededItems,
     rng_state,
@@ -136,7 +137,11 @@ class _Trainer:
         self.prep, self.train_ds, self.eval_ds = open_datasets(cfg, datasets=self.datasets)
         self.train_idx, self.val_idx, self.test_idx = split_indices(cfg, self.train_ds)
         if cfg.lr is None:  # a fine-tune's few-shot rate follows the frames it trains on
-            self.cfg = cfg = cfg.replace(lr=few_shot_lr(len(self.train_idx)))
+            self.cfg = cfg = cfg.replace(lr=few_shot_lr(len(self.train_idx),
+                                                        replay=cfg.replay is not None))
+        if cfg.replay is not None:  # simulated frames train with the real ones (not scored)
+            self.train_ds, extra = with_replay(cfg, self.train_ds, len(self.train_idx))
+            self.train_idx = np.concatenate([np.asarray(self.train_idx, np.int64), extra])
         self.workers = default_workers() if cfg.num_workers is None else cfg.num_workers
 
         # model (the preprocessing the checkpoints record: ``model.preprocessing``)
@@ -381,6 +386,15 @@ class _Trainer:
             log.info(f"fine-tuning from {cfg.init}"
                      + (f", encoder frozen for the first {cfg.freeze_encoder_epochs} epoch(s)"
                         if cfg.freeze_encoder_epochs else ""))
+        if cfg.init and cfg.replay is None and len(self.train_idx) < FEW_SHOT_SMALL_FRAMES:
+            log.info(f"hint: {len(self.train_idx)} training frame(s): a fine-tune on fewer "
+                     f"than {FEW_SHOT_SMALL_FRAMES} gains far more with simulated frames "
+                     "replayed (--replay DIR; docs/training.md)")
+        if cfg.replay is not None:
+            n_replay = len(self.train_ds) - self.train_ds.n_real
+            log.info(f"replaying {n_replay} simulated frame(s) of {cfg.replay} with the "
+                     f"{len(self.train_idx) - n_replay} real training frame(s) (their count "
+                     "is in the train figure below)")
         log.info(f"model {cfg.model}{opts} ({n_params:,} parameters); "
                  f"{cfg.dataset} at {cfg.root}: {len(self.train_idx)} train / "
                  f"{len(self.val_idx)} val / {len(self.test_idx)} test images "
