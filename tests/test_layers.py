@@ -20,7 +20,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("egagrasp", "egagrasp.errors", "egagrasp.fileio"),  # the package root: its version only
     ("egagrasp.grasp", "egagrasp.preprocessing", "egagrasp.machine"),
     ("egagrasp.camera", "egagrasp.models"),
-    ("egagrasp.topdown",),
+    ("egagrasp.topdown", "egagrasp.table_plane"),
     ("egagrasp.data",),
     ("egagrasp.viz",),
     ("egagrasp.engine",),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from egagrasp import topdown
+from egagrasp import table_plane, topdown
 from egagrasp.camera import CameraIntrinsics
 from egagrasp.engine.predict import read_frame
 from egagrasp.topdown import REUSE_SAMPLE, PlaneCache, Workspace, topdown_view
@@ -219,13 +219,13 @@ def test_holes_where_the_table_was_refit(frame):
 def test_the_check_touches_far_fewer_points_than_a_fit(frame, monkeypatch):
     rgb, depth, k = frame
     scored = []  # (points, hypotheses) of every RANSAC scoring
-    ransac = topdown._ransac_best
+    ransac = table_plane._ransac_best  # the fit (table_plane._fit_sample) looks it up there
 
     def counting(sub, n, off, threshold, block=128):
         scored.append((len(sub), len(n)))
         return ransac(sub, n, off, threshold, block)
 
-    monkeypatch.setattr(topdown, "_ransac_best", counting)
+    monkeypatch.setattr(table_plane, "_ransac_best", counting)
     table = PlaneCache()
     topdown_view(depth, k, rgb, table=table)
     assert len(scored) == 1
