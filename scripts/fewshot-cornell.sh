@@ -5,7 +5,10 @@
 # runs the object-wise 5-fold cross-validation of the default recipe, scoring each fold's own
 # training frames, and the learning curve (5, 10, 25 training frames per fold).  Every run is
 # resumable: rerun the same command.  ~16 min per full cross-validation on the 2-core CPU.
-#   bash scripts/fewshot-cornell.sh WORK [SAMPLES]
+# With REPLAY (a folder of simulated frames of train objects, e.g. egagrasp sim generate
+# --domain random --kinds all --objects train --scenes 200 --out REPLAY) also the 5- and
+# 10-frame curve with replayed frames (--replay).
+#   bash scripts/fewshot-cornell.sh WORK [SAMPLES] [REPLAY]
 set -euo pipefail
 WORK=$(realpath -m "${1:-runs/fewshot-cornell}")
 SAMPLES=$(realpath "${2:-${EGAGRASP_SAMPLES:-../shared/data}}")
@@ -33,3 +36,6 @@ cv() {  # name [train options]
 }
 cv default
 for n in 5 10 25; do cv "frames-$n" --train-frames "$n"; done
+if [ -n "${3:-}" ]; then
+  for n in 5 10; do cv "frames-$n-replay" --train-frames "$n" --replay "$(realpath "$3")"; done
+fi
