@@ -86,12 +86,19 @@ def _post(url, body):
 
 
 @pytest.mark.parametrize("reuse", [True, False])
-def test_serve_keeps_the_plane_between_requests(tabletop_dir, default_predictor, reuse):
+def test_serve_keeps_the_plane_between_requests(tabletop_dir, reuse):
+    """``create_app(reuse_plane=…)``, as ``egagrasp serve`` builds it (``--refit-table``
+    turns the reuse off)."""
     pytest.importorskip("fastapi")
     pytest.importorskip("uvicorn")
     from server_helpers import start_server
 
-    from egagrasp.pipeline.service import create_app
+    from egagrasp.cli import serve_cmd
+    from egagrasp.cli.main import build_parser
+
+    # the app the command builds (the packaged default, loaded as `serve` loads it)
+    app = serve_cmd.build_app(build_parser().parse_args(
+        ["serve"] + ([] if reuse else ["--refit-table"])))
 
     rgb = cv2.imread(str(tabletop_dir / "color.png"))
     depth = cv2.imread(str(tabletop_dir / "depth.png"), cv2.IMREAD_UNCHANGED)
@@ -101,7 +108,7 @@ def test_serve_keeps_the_plane_between_requests(tabletop_dir, default_predictor,
             "depth": {"format": "png", "data": png(depth), "scale": 0.001},
             "intrinsics": {k: cam[k] for k in ("fx", "fy", "cx", "cy", "width", "height")},
             "top_k": 2}
-    srv, thread, sock = start_server(create_app(default_predictor, reuse_plane=reuse))
+    srv, thread, sock = start_server(app)
     try:
         url = f"http://127.0.0.1:{sock.getsockname()[1]}/grasps"
         first, second = _post(url, body), _post(url, body)

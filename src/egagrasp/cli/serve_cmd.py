@@ -31,6 +31,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="requests waiting for a slot, body not yet read; beyond them the "
                    "service answers 503 with Retry-After (default 32)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--refit-table", action="store_true",
+                   help="fit the table plane on every request (default: keep it for the next "
+                        "requests of the same camera while each frame passes a cheap check; "
+                        "docs/camera-aware.md)")
     p.add_argument("--log-level", default="info",
                    choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=run)
@@ -75,7 +79,8 @@ def build_app(args: Any) -> Any:
     limits = ServiceLimits(max_body_bytes=int(args.max_body_mb * (1 << 20)),
                            max_pending=args.max_pending, max_queued=args.max_queued)
     return create_app(predictor, T, top_k=args.top_k, limits=limits, approach=args.approach,
-                      info={"weights": str(args.weights), "backend": args.backend})
+                      info={"weights": str(args.weights), "backend": args.backend},
+                      reuse_plane=not args.refit_table)
 
 
 def run(args: Any) -> int:
