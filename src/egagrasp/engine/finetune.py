@@ -29,6 +29,7 @@ from .recipe import (
     few_shot_config,
     few_shot_lr,
     init_config,
+    recipe_lr,
 )
 
 # the few-shot recipe lives in :mod:`egagrasp.engine.recipe`; its names stay importable here
@@ -45,15 +46,18 @@ def _pooled(correct: int, total: int) -> dict[str, Any]:
             "accuracy": correct / total if total else None, "ci95": [lo, hi]}
 
 
-def _scored(cfg: TrainConfig, weights: str, test_idx: list[int]) -> dict[str, Any]:
+def _scored(cfg: TrainConfig, weights: str, test_idx: list[int], dataset: Any = None
+            ) -> dict[str, Any]:
     """``weights`` (the starting ones, or a fold's fine-tune) on the held-out frames of one
-    fold: counts, each frame's hit, its fitted tilt."""
+    fold (of ``dataset``, default ``cfg``'s un-augmented dataset): counts, each frame's hit,
+    its fitted tilt."""
     from egagrasp import models
 
     from .evaluate import evaluate
 
     model = models.load(weights)
-    res = evaluate(model, open_eval_dataset(cfg), test_idx, top_k=cfg.top_k)
+    dataset = open_eval_dataset(cfg) if dataset is None else dataset
+    res = evaluate(model, dataset, test_idx, top_k=cfg.top_k)
     return {"correct": res.correct, "total": res.total,
             "hits": {int(r["index"]): bool(r.get("correct")) for r in res.items},
             "tilt_deg": [r.get("tilt_deg") for r in res.items],
@@ -80,10 +84,10 @@ def _fold_datasets(cfg: TrainConfig, fold: int, k: int, train_frames: int
     return full.subset(keep), plain.subset(keep), keep, [int(i) for i in test_idx]
 
 
-def _training_part(cfg: TrainConfig, fold: int, k: int) -> list[int]:
-    """The indices fold ``fold`` of a ``k``-fold run of ``cfg`` trains on."""
-    ds = open_eval_dataset(cfg)
-    train_idx, val_idx, _ = split_indices(cfg.replace(folds=int(k), fold=fold), ds)
+def _training_part(cfg: TrainConfig, fold: int, k: int, ds: Any) -> list[int]:
+    """The indices fold ``fold`` of a ``k``-fold run of ``cfg`` trains on (of ``ds``, its
+    un-augmented dataset)."""
+    train_idx, _, _ = split_indices(cfg.replace(folds=int(k), fold=fold), ds)
     return [int(i) for i in train_idx]
 
 
@@ -112,6 +116,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
     lr_by_frames = lr_by_frames or cfg.lr is None
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    scored_on = open_eval_dataset(cfg)  # every fold's frames, scored before and after
     folds: list[dict[str, Any]] = []
     for fold in range(int(k)):
         run = out / f"fold_{fold}"
@@ -120,14 +125,14 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         if train_frames is None:
             fc = cfg.replace(folds=int(k), fold=fold, out=os.fspath(run), resume=resume)
             if lr_by_frames:
-                fc = fc.replace(lr=few_shot_lr(training_frames(fc), replay=fc.replay is not None))
+                fc = fc.replace(lr=recipe_lr(fc, training_frames(fc)))
             res = train(fc)
         else:  # the fold's training frames cut down, every one of them trains
             tr, plain, kept, test_idx = _fold_datasets(cfg, fold, int(k), int(train_frames))
             fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(run),
                              resume=resume)
             if lr_by_frames:
-                fc = fc.replace(lr=few_shot_lr(len(kept), replay=fc.replay is not None))
+                fc = fc.replace(lr=recipe_lr(fc, len(kept)))
             res = train(fc, dataset=tr, eval_dataset=plain)
         if res.interrupted:
             return {"interrupted": True, "folds_done": fold, "out": os.fspath(out)}
@@ -135,8 +140,8 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
             results = json.loads((run / "results.json").read_text())
             test = results.get("test") or {}
             test_idx = [int(i) for i in test.get("images", [])]
-        before = _scored(cfg, cfg.init, test_idx)
-        after = _scored(cfg, os.fspath(run / "best.pt"), test_idx)
+        before = _scored(cfg, cfg.init, test_idx, scored_on)
+        after = _scored(cfg, os.fspath(run / "best.pt"), test_idx, scored_on)
         if train_frames is not None:
             test = {"correct": after["correct"], "total": after["total"]}
         row = {"fold": fold, "run": os.fspath(run), "images": test_idx, "lr": fc.lr,
@@ -152,9 +157,9 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         if train_frames is not None:
             row["train_images"] = kept
         if score_train:
-            own = kept if train_frames is not None else _training_part(cfg, fold, int(k))
-            b_own = _scored(cfg, cfg.init, own)
-            a_own = _scored(cfg, os.fspath(run / "best.pt"), own)
+            own = kept if train_frames is not None else _training_part(cfg, fold, int(k), scored_on)
+            b_own = _scored(cfg, cfg.init, own, scored_on)
+            a_own = _scored(cfg, os.fspath(run / "best.pt"), own, scored_on)
             row["own"] = {"images": own, "before": b_own["correct"], "after": a_own["correct"],
                           "total": a_own["total"],
                           "gained": [i for i in own if a_own["hits"].get(i)
@@ -198,7 +203,7 @@ def cross_validate(cfg: TrainConfig, k: int, final: bool = False,
         fc = cfg.replace(folds=1, fold=0, val_fraction=0.0, out=os.fspath(fin),
                          resume=os.fspath(fin) if (fin / "last.pt").is_file() else None)
         if lr_by_frames:
-            fc = fc.replace(lr=few_shot_lr(training_frames(fc), replay=fc.replay is not None))
+            fc = fc.replace(lr=recipe_lr(fc, training_frames(fc)))
         log(f"final model on all frames: {fin}")
         res = train(fc)
         if res.interrupted:

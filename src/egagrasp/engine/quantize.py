@@ -103,17 +103,13 @@ class _Reader:
         x = next(self._it, None)
         return None if x is None else {"x": x}
 
-    def rewind(self) -> None:  # pragma: no cover - not used by MinMax
-        raise NotImplementedError
-
 
 def quantize_onnx(src: str | os.PathLike, out: str | os.PathLike,
                   inputs: Iterable[np.ndarray], method: str = "minmax",
                   note: str = "") -> Path:
     """Static INT8 quantisation of the egagrasp ONNX file ``src`` into ``out`` (atomic),
     activation ranges from ``inputs`` (module doc)."""
-    ort_q = require("onnxruntime", "onnx")  # the install hint when it is missing
-    del ort_q
+    require("onnxruntime", "onnx")  # the install hint when it is missing
     onnx = require("onnx", "onnx")
     from onnxruntime.quantization import (
         CalibrationDataReader,

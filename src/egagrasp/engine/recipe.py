@@ -67,13 +67,17 @@ def few_shot_lr(frames: int, replay: bool = False) -> float:
         else float(FEW_SHOT_DEFAULTS["lr"])
 
 
+def recipe_lr(cfg: TrainConfig, frames: int) -> float:
+    """:func:`few_shot_lr` of a run of ``cfg`` on ``frames`` real frames (replayed or not)."""
+    return few_shot_lr(frames, replay=cfg.replay is not None)
+
+
 def with_few_shot_lr(cfg: TrainConfig) -> TrainConfig:
     """``cfg`` with an unset ``lr`` set to :func:`few_shot_lr` of the frames it trains on
     (the dataset's folder is scanned, no image decoded)."""
     from .datasets import training_frames
 
-    return cfg if cfg.lr is not None else cfg.replace(
-        lr=few_shot_lr(training_frames(cfg), replay=cfg.replay is not None))
+    return cfg if cfg.lr is not None else cfg.replace(lr=recipe_lr(cfg, training_frames(cfg)))
 
 
 def few_shot_config(cfg: TrainConfig, given: set[str]) -> TrainConfig:

@@ -49,7 +49,7 @@ from .distributed import (
 )
 from .losses import grasp_loss
 from .optim import build_optimizer, build_scheduler, resolve_amp, restore_scheduler
-from .recipe import FEW_SHOT_SMALL_FRAMES, build_model, few_shot_lr, init_config
+from .recipe import FEW_SHOT_SMALL_FRAMES, build_model, init_config, recipe_lr
 from .reproducibility import (
     SeededItems,
     rng_state,
@@ -137,8 +137,7 @@ class _Trainer:
         self.prep, self.train_ds, self.eval_ds = open_datasets(cfg, datasets=self.datasets)
         self.train_idx, self.val_idx, self.test_idx = split_indices(cfg, self.train_ds)
         if cfg.lr is None:  # a fine-tune's few-shot rate follows the frames it trains on
-            self.cfg = cfg = cfg.replace(lr=few_shot_lr(len(self.train_idx),
-                                                        replay=cfg.replay is not None))
+            self.cfg = cfg = cfg.replace(lr=recipe_lr(cfg, len(self.train_idx)))
         if cfg.replay is not None:  # simulated frames train with the real ones (not scored)
             self.train_ds, extra = with_replay(cfg, self.train_ds, len(self.train_idx))
             self.train_idx = np.concatenate([np.asarray(self.train_idx, np.int64), extra])
