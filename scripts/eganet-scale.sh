@@ -9,17 +9,17 @@
 #   bash scripts/eganet-scale.sh WORK status          # what is done, per folder
 #
 # Steps (train objects unless named; all kinds: the blobs, boxes, cylinders, every everyday
-# kind, the thin objects and pybullet_data's meshes; domain randomisation, version 2 unless
-# named; 48 candidates per scene):
-#   gen-iso-a                  isolated, seed 2201: session 9 made 1,075 scenes of it with
-#                              domain version 1 (before thin objects and raised edges) and
-#                              stopped it there; today's code refuses to resume it (a v1
-#                              folder) and it stays in the set as it is
-#   gen-iso-b, gen-iso-c       isolated, 3,000 scenes each (seeds 2211, 2221)
-#   gen-nonclutter-a           non-clutter, 4 objects, 1,500 scenes (seed 2202)
-#   gen-clutter-a              clutter, 5 objects, 1,500 scenes (seed 2203)
-#   gen-val                    held-out scenes of train objects for choosing: 300 isolated +
-#                              100 clutter (seeds 2291, 2292; never trained on)
+# kind, the thin objects and pybullet_data's meshes; domain randomisation version 2; 48
+# candidates per scene; VIEWS images per training scene, default 5 — Jacquard's own ratio of
+# renders per object — each view its own camera, light, colours and sensor, the scene's
+# verified grasps projected into every view that sees them):
+#   gen-iso-a, gen-iso-b       isolated, 600 scenes each (seeds 2231, 2241)
+#   gen-nonclutter-a, -b       non-clutter, 4 objects, 200 scenes each (seeds 2232, 2242)
+#   gen-clutter-a, -b          clutter, 5 objects, 200 scenes each (seeds 2233, 2243)
+#   gen-val                    held-out scenes of train objects for choosing, one view each:
+#                              200 isolated + 60 clutter (seeds 2291, 2292; never trained on)
+#   gen-all                    gen-val, then the a steps, then the b steps (≈ 10,000 labelled
+#                              training images)
 #   train-NAME [IMAGES]        train configs/scale-NAME.yaml (eganet-s-rgbd, eganet-s-d,
 #                              ggcnn2, grconvnet16) on WORK/data/train, or on a nested subset
 #                              of IMAGES training images (the data-size curve: 741, 2500);
@@ -27,13 +27,16 @@
 #                              e.g.  bash scripts/eganet-scale.sh WORK "train-ggcnn2 741"
 #   status                     scenes done / labelled images / grasps per folder
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
-# Proportions (by scene): half isolated (Jacquard's and Cornell's look: one object), a
-# quarter each non-clutter and clutter (the RealSense bin frames and the robot cell).
-# Materials (v2 steps): per object half opaque, a quarter glass, a quarter metal
+# Proportions (by image): 60 % isolated (Jacquard's and Cornell's look: one object), 20 % each
+# non-clutter and clutter (the RealSense bin frames and the robot cell); a multi-object scene
+# costs about twice an isolated one's trials.
+# Materials: per object half opaque, a quarter glass, a quarter metal
 # (MATERIALS=opaque,opaque,transparent,specular: the list is drawn from uniformly) — the
-# paper's transparent and specular objects, as the glass/metal camera model renders them;
-# gen-iso-a (v1) is opaque only.
-# Environment: WORKERS (default 2), NICE (default 10: the machine stays usable), MATERIALS.
+# paper's transparent and specular objects, as the glass/metal camera model renders them.
+# Session 9–10's folders (iso-a v1, iso-b, clutter-a: one view per scene, 4,894 images) were
+# on a machine that is gone; the steps above replace them.
+# Environment: WORKERS (default 2), NICE (default 10: the machine stays usable), MATERIALS,
+# VIEWS (default 5).
 set -euo pipefail
 cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
@@ -42,11 +45,12 @@ STEPS=("$@")  # one argument a step: "train-ggcnn2 741" is one step
 WORKERS=${WORKERS:-2}
 NICE=${NICE:-10}
 mkdir -p "$WORK/logs" "$WORK/data"
-gen() {  # folder scenes layout objects seed
-  local out="$WORK/data/$1"
-  echo "$(date -Is) start $1: $2 $3 scenes, $4 objects, seed $5" >> "$WORK/logs/steps.log"
+gen() {  # folder scenes layout objects seed [views]
+  local out="$WORK/data/$1" views=${6:-${VIEWS:-5}}
+  echo "$(date -Is) start $1: $2 $3 scenes, $4 objects, seed $5, $views views" \
+    >> "$WORK/logs/steps.log"
   nice -n "$NICE" egagrasp sim generate --domain random --kinds all --out "$out" \
-    --materials "${MATERIALS:-opaque,opaque,transparent,specular}" \
+    --materials "${MATERIALS:-opaque,opaque,transparent,specular}" --views "$views" \
     --scenes "$2" --layout "$3" --objects "$4" --seed "$5" --workers "$WORKERS" \
     --no-progress --json >> "$WORK/logs/${1//\//-}.jsonl" 2>> "$WORK/logs/${1//\//-}.err"
   echo "$(date -Is) done $1" >> "$WORK/logs/steps.log"
@@ -72,20 +76,25 @@ for step in "${STEPS[@]}"; do
   case $step in
     train-*\ *) name=${step%% *}; train "${name#train-}" "${step#* }" ;;
     train-*) train "${step#train-}" ;;
-    gen-iso-a) gen train/iso-a 3000 isolated train 2201 ;;
-    gen-iso-b) gen train/iso-b 3000 isolated train 2211 ;;
-    gen-iso-c) gen train/iso-c 3000 isolated train 2221 ;;
-    gen-nonclutter-a) gen train/nonclutter-a 1500 nonclutter train 2202 ;;
-    gen-clutter-a) gen train/clutter-a 1500 clutter train 2203 ;;
+    gen-iso-a) gen train/iso-a 600 isolated train 2231 ;;
+    gen-iso-b) gen train/iso-b 600 isolated train 2241 ;;
+    gen-nonclutter-a) gen train/nonclutter-a 200 nonclutter train 2232 ;;
+    gen-nonclutter-b) gen train/nonclutter-b 200 nonclutter train 2242 ;;
+    gen-clutter-a) gen train/clutter-a 200 clutter train 2233 ;;
+    gen-clutter-b) gen train/clutter-b 200 clutter train 2243 ;;
     gen-val)
-      gen val/iso 300 isolated train 2291
-      gen val/clutter 100 clutter train 2292
+      gen val/iso 200 isolated train 2291 1
+      gen val/clutter 60 clutter train 2292 1
+      ;;
+    gen-all)
+      bash "$PWD/scripts/eganet-scale.sh" "$WORK" gen-val gen-iso-a gen-clutter-a gen-nonclutter-a gen-iso-b gen-clutter-b \
+        gen-nonclutter-b
       ;;
     status)
       for d in "$WORK"/data/*/*/; do
         [ -f "$d/generate.json" ] || continue
         n=$(find "$d" -name '*_scene.json' | wc -l)
-        l=$(find "$d" -name '*_grasps.txt' | wc -l)
+        l=$(find "$d" -name '*_grasps.txt' | wc -l)  # every view of a scene
         echo "$(basename "$(dirname "$d")")/$(basename "$d"): $n scenes, $l labelled images," \
              "$(du -sh "$d" | cut -f1)"
       done

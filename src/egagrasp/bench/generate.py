@@ -1,6 +1,9 @@
 """``egagrasp bench generate``: labelled images per minute of ``sim generate``, today's
 labelling against the first generator's (every candidate simulated from a restored world
-with its visual shapes), on the same scenes in the same run, and what the pre-check did.
+with its visual shapes), on the same scenes in the same run, and what the pre-check did;
+with ``views`` > 1 a third run of the same scenes renders each from that many cameras
+(``sim generate --views``), and the bench checks that its first views are the files of the
+one-view run, byte for byte.
 
 Both paths write the same files (16-bit PNG depth); the bench checks that they wrote the
 same labels and that every candidate the pre-check refused was a ``collision_on_approach``
@@ -45,23 +48,42 @@ def _bytes_per_labelled(root: Path) -> tuple[float, float]:
     return total / labelled, (total + tiff) / labelled
 
 
+def _same_first_views(one: Path, many: Path) -> tuple[int, int]:
+    """(files of the one-view run, of which byte-identical in the many-view run); the
+    records that name the settings and the views (``generate.json``, ``_scene.json``) are
+    left out."""
+    files = [f for f in one.rglob("*") if f.is_file() and f.name != "generate.json"
+             and not f.name.endswith("_scene.json")]
+    same = sum((many / f.relative_to(one)).is_file()
+               and (many / f.relative_to(one)).read_bytes() == f.read_bytes() for f in files)
+    return len(files), same
+
+
 def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
                    seed: int = 1234, candidates: int = 48, domain: str = "random",
-                   progress: bool = False) -> tuple[dict, str]:
+                   progress: bool = False, views: int = 5) -> tuple[dict, str]:
     """Generate the same ``scenes`` twice (the first generator's labelling, then today's)
-    with ``workers`` processes; returns (figures, markdown)."""
+    and, with ``views`` > 1 and the random domain, a third time with ``views`` images per
+    scene, with ``workers`` processes; returns (figures, markdown)."""
+    from dataclasses import replace
+
     from egagrasp.sim.generate import GenerateConfig, generate
 
     config = GenerateConfig(scenes=scenes, layout=layout, seed=seed, candidates=candidates,
                             domain=domain)
+    views = views if domain == "random" else 1
     rows: dict = {"machine": describe_machine(), "scenes": scenes, "workers": workers,
-                  "layout": layout, "domain": domain, "candidates": candidates, "seed": seed}
+                  "layout": layout, "domain": domain, "candidates": candidates, "seed": seed,
+                  "views": views}
+    plan = [("reference", False, 1), ("today", True, 1)] + \
+        ([("views", True, views)] if views > 1 else [])
     with tempfile.TemporaryDirectory(prefix="egagrasp-bench-generate-") as tmp:
         runs = {}
-        for name, precheck in (("reference", False), ("today", True)):
+        for name, precheck, n_views in plan:
             root = Path(tmp) / name
             t = time.perf_counter()
-            s = generate(root, config, workers=workers, progress=progress, precheck=precheck)
+            s = generate(root, replace(config, views=n_views), workers=workers,
+                         progress=progress, precheck=precheck)
             wall = time.perf_counter() - t
             stats = _scene_stats(root)
             runs[name] = (s, stats)
@@ -69,6 +91,7 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
                          for k in ("s_build_render", "s_label", "s_total", "cpu_s")}
             cpu = sum(st["cpu_s"] for st in stats.values())
             rows[name] = {"labelled": s.labelled, "grasps": s.grasps, "seconds": round(wall, 2),
+                          "labels": sum(st.get("labels", st["grasps"]) for st in stats.values()),
                           "labelled_images_per_minute": round(60 * s.labelled / wall, 1),
                           # what `workers` idle cores would do: CPU time is what another
                           # job on the machine does not change
@@ -80,6 +103,10 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
                 per, as_tiff = _bytes_per_labelled(root)
                 rows["bytes_per_labelled_image"] = round(per)
                 rows["bytes_per_labelled_image_with_float_tiff"] = round(as_tiff)
+            if name == "views":
+                n_files, n_same = _same_first_views(Path(tmp) / "today", root)
+                rows["first_views"] = {"files": n_files, "byte_identical": n_same}
+                rows["bytes_per_labelled_image_views"] = round(_bytes_per_labelled(root)[0])
     ref_stats, new_stats = runs["reference"][1], runs["today"][1]
     agree = Counter()
     for k, st in new_stats.items():
@@ -98,6 +125,25 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
     rows["speed_ratio"] = round(ratio, 2)
     rows["cpu_ratio"] = round(cpu_ratio, 2)
     r, n = rows["reference"], rows["today"]
+    views_md = ""
+    if "views" in rows:
+        v = rows["views"]
+        rows["views_cpu_ratio"] = round(v["labelled_images_per_cpu_minute"]
+                                        / max(r["labelled_images_per_cpu_minute"], 1e-9), 2)
+        rows["views_speed_ratio"] = round(v["labelled_images_per_minute"]
+                                          / max(r["labelled_images_per_minute"], 1e-9), 2)
+        fv = rows["first_views"]
+        views_md = (f" With {views} views per scene: **{rows['views_speed_ratio']:.2f}×** the "
+                    f"first generator's labelled images per minute, **{rows['views_cpu_ratio']:.2f}×** "
+                    f"per CPU minute; {v['labels']} labels from {v['grasps']} verified grasps "
+                    f"({v['labels'] / max(v['labelled'], 1):.1f} per labelled image); its first "
+                    f"views: {fv['byte_identical']} of {fv['files']} files byte-identical to "
+                    f"the one-view run; {rows['bytes_per_labelled_image_views'] / 1e6:.2f} MB "
+                    "per labelled image.")
+    table = [("first generator (every candidate simulated)", r),
+             ("today (approach pre-check, visual-less restores)", n)]
+    if "views" in rows:
+        table.append((f"today, {views} views per scene (`--views {views}`)", rows["views"]))
     md = "\n".join([
         f"`egagrasp bench generate --scenes {scenes} --workers {workers} --layout {layout}` "
         f"(domain {domain}, {candidates} candidates per scene, seed {seed}); machine: "
@@ -113,8 +159,7 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
           f"({workers * v['labelled_images_per_cpu_minute']:.1f}) | "
           f"{v['s_per_scene']['s_build_render']:.2f} / "
           f"{v['s_per_scene']['s_label']:.2f} / {v['s_per_scene']['s_total']:.2f} |"
-          for name, v in (("first generator (every candidate simulated)", r),
-                          ("today (approach pre-check, visual-less restores)", n))),
+          for name, v in table),
         "",
         f"Speed ratio today / first: **{ratio:.2f}×** in wall time, **{cpu_ratio:.2f}×** "
         "in CPU time (the figure that holds while other jobs share the machine). "
@@ -122,7 +167,7 @@ def bench_generate(scenes: int = 40, workers: int = 2, layout: str = "isolated",
         f"same outcome in both runs: {agree['same_outcome']}; refused before any physics or "
         f"collided: {agree['refused_before_physics_or_collided']}, of which the full trial "
         f"did not call a collision: **{agree['refused_but_full_trial_not_a_collision']}**; "
-        f"reference successes lost: **{agree['success_in_reference_lost']}**.",
+        f"reference successes lost: **{agree['success_in_reference_lost']}**.{views_md}",
         f"Storage: {rows['bytes_per_labelled_image'] / 1e6:.2f} MB per labelled image "
         f"(16-bit PNG depth; with the float32 TIFFs of before "
         f"{rows['bytes_per_labelled_image_with_float_tiff'] / 1e6:.2f} MB).",

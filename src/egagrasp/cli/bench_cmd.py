@@ -81,6 +81,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     gn.add_argument("--domain", choices=("fixed", "random"), default="random")
     gn.add_argument("--candidates", type=int, default=48)
     gn.add_argument("--seed", type=int, default=1234)
+    gn.add_argument("--views", type=int, default=5,
+                    help="a third run with this many images per scene (sim generate --views; "
+                         "1 = leave it out)")
     _common(gn)
     gn.set_defaults(func=_generate)
 
@@ -204,7 +207,7 @@ def _generate(args) -> int:
         raise ValueError(f"need --scenes ≥ 1 and --workers ≥ 1, got {args.scenes}, "
                          f"{args.workers}")
     rows, md = bench_generate(args.scenes, args.workers, args.layout, args.seed,
-                              args.candidates, args.domain)
+                              args.candidates, args.domain, views=args.views)
     return _emit(args, "generate", rows, md)
 
 

@@ -50,6 +50,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "scenery, depth artefacts (docs/simulation.md)")
     g.add_argument("--renderer", choices=("auto", "tiny", "egl"), default="auto",
                    help="auto: TinyRenderer up to 320 px, EGL above (if it loads)")
+    g.add_argument("--views", type=int, default=1,
+                   help="images per scene with --domain random (default 1): each view its "
+                        "own camera, light, colours and sensor; the verified grasps are "
+                        "projected into every view that sees them (docs/simulation.md)")
     g.add_argument("--no-progress", action="store_true")
     g.add_argument("--json", action="store_true", help="print the summary as JSON")
     g.set_defaults(func=_generate)
@@ -134,15 +138,15 @@ def _generate(args) -> int:
                             materials=_materials(args.materials), n_objects=args.n_objects,
                             tilt_deg=args.tilt, distance_m=args.distance,
                             renderer=args.renderer, domain=args.domain,
-                            kinds=_kinds(args.kinds))
+                            kinds=_kinds(args.kinds), views=args.views)
     s = generate(args.out, config, workers=args.workers, shard=args.shard,
                  progress=not args.no_progress, force=args.force)
     d = s.to_dict()
     if args.json:
         print(json.dumps(d))
     else:
-        print(f"{d['done']} scenes written ({d['skipped']} already done), {d['labelled']} with "
-              f"grasps, {d['grasps']} verified grasps in {d['seconds']:.1f} s with "
+        print(f"{d['done']} scenes written ({d['skipped']} already done), {d['labelled']} "
+              f"labelled images, {d['grasps']} verified grasps in {d['seconds']:.1f} s with "
               f"{d['workers']} worker(s): {d['labelled_images_per_minute']:.1f} labelled "
               f"images/min")
     return 0

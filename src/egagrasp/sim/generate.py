@@ -47,6 +47,14 @@ SUFFIXES = ("_RGB.png", "_perfect_depth.png", "_stereo_depth.png", "_mask.png", 
 #: model's noise (about 1 mm at 0.5 m) — in about a quarter of a float32 TIFF's bytes
 DEPTH_SCALE = 1e-4
 
+#: most images per scene (``--views``)
+MAX_VIEWS = 16
+
+#: a grasp projected into another view is kept only where that view sees its centre: the
+#: pixel shows the grasp's object and the surface deprojected there is within this distance
+#: (m) of the grasp centre — otherwise something else is in front of it
+VISIBLE_TOLERANCE_M = 0.005
+
 
 @dataclass(frozen=True)
 class GenerateConfig:
@@ -70,6 +78,10 @@ class GenerateConfig:
     domain: str = "fixed"
     #: object kinds scenes draw from (:data:`.scenes.KINDS`, :data:`.scenes.EVERYDAY_KINDS`)
     kinds: tuple[str, ...] = KINDS
+    #: images rendered per scene (``random`` domain only): view 0 as before, views 1… with
+    #: their own camera, light, colours, textures and sensor; the scene's verified grasps
+    #: are projected into every view where they are visible (:func:`project_grasps`)
+    views: int = 1
 
     def __post_init__(self) -> None:
         from .camera import check_distance
@@ -77,19 +89,27 @@ class GenerateConfig:
         check_distance(self.distance_m)
         if self.domain not in ("fixed", "random"):
             raise ValueError(f"domain must be 'fixed' or 'random', got {self.domain!r}")
+        if not (isinstance(self.views, int) and 1 <= self.views <= MAX_VIEWS):
+            raise ValueError(f"views must be an integer in 1…{MAX_VIEWS}, got {self.views!r}")
+        if self.views > 1 and self.domain != "random":
+            raise ValueError("views > 1 needs domain='random' (--domain random): the fixed "
+                             "camera would render the same image again")
 
     def plan(self, index: int):
         return plan_scene(index, self.seed, self.layout, self.objects, self.n_objects,
                           self.materials, kinds=self.kinds)
 
 
-def scene_paths(root: str | os.PathLike, plan) -> tuple[Path, str]:
-    """(folder, file prefix) of a planned scene."""
+def scene_paths(root: str | os.PathLike, plan, view: int = 0) -> tuple[Path, str]:
+    """(folder, file prefix) of a planned scene's image ``view`` (0 = the scene's first
+    image, which also carries the ``_scene.json``; view v ≥ 1 = ``<scene>-v<v>_<tag>``).
+    Every view of a scene is in the scene's folder, so object-wise splits keep them together."""
     if plan.layout == "isolated":
         folder, tag = plan.objects[0], plan.objects[0]
     else:
         folder, tag = f"{plan.layout}_{plan.name}", plan.layout
-    return Path(root) / folder, f"{plan.name}_{tag}"
+    name = plan.name if view == 0 else f"{plan.name}-v{view}"
+    return Path(root) / folder, f"{name}_{tag}"
 
 
 def is_done(root, plan) -> bool:
@@ -126,7 +146,13 @@ def _worker_sim(size: int, tilt_deg: float, renderer: str = "auto", domain: str 
 def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
                    precheck: bool = True) -> dict:
     """Build, render, label (simulated trials) and write scene ``index``; returns its stats
-    (``precheck``: see :func:`label_candidates`; the labels are the same either way)."""
+    (``precheck``: see :func:`label_candidates`; the labels are the same either way).
+
+    With ``config.views`` > 1 the settled scene is rendered again from ``views - 1`` other
+    randomised cameras before the trials; the candidates come from view 0 and every verified
+    grasp is projected into each other view where that view sees it (:func:`project_grasps`):
+    one set of physics trials labels several images, as Jacquard's renders of one object do.
+    """
     from .gripper import Gripper
     from .policies import sample_candidates
     from .scenes import build_scene
@@ -138,13 +164,16 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
     scene = build_scene(world, plan)
     gripper = Gripper(world)
     domain = None
+    views = []  # (frame, domain) of views 1…
     if config.domain == "random":
         # EGL's shadow maps keep state from the scene rendered before (up to 17/255 grey
         # levels apart): randomised scenes render with TinyRenderer so a resumed or sharded
         # run writes bit-identical images
-        frame, domain = _randomised_frame(world, scene, plan,
-                                          "tiny" if config.renderer == "auto" else
-                                          config.renderer)
+        renderer = "tiny" if config.renderer == "auto" else config.renderer
+        frame, domain = _randomised_frame(world, scene, plan, renderer)
+        # rendered before the trials: their restored worlds carry no visual shapes
+        views = [_randomised_frame(world, scene, plan, renderer, view=v, first=domain)
+                 for v in range(1, config.views)]
     else:
         frame = camera.capture(world, scene.materials, plan.rng("camera"))
     t_render = time.perf_counter()
@@ -154,33 +183,30 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
                                         approach=config.approach)
     outcomes = label_candidates(world, gripper, frame, scene.bodies, grasps, targets,
                                 config.approach, precheck=precheck)
-    keep = [g for g, o in zip(grasps, outcomes, strict=True) if o == "success"]
+    success = np.array([o == "success" for o in outcomes], dtype=bool)
+    keep = [g for g, ok in zip(grasps, success, strict=True) if ok]
     reasons = Counter(outcomes)
     t_label = time.perf_counter()
 
     folder, prefix = scene_paths(root, plan)
-    base = folder / prefix
     index_of = {b: k + 1 for k, b in enumerate(scene.bodies)}
-    seg_idx = np.zeros(frame.seg.shape, np.uint8)
-    for b, k in index_of.items():
-        seg_idx[frame.seg == b] = k
     folder.mkdir(parents=True, exist_ok=True)
-    _atomic_bytes(Path(f"{base}_RGB.png"), encode_png(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
-    for kind, depth in (("perfect", frame.perfect_depth), ("stereo", frame.depth)):
-        path = Path(f"{base}_{kind}_depth.png")
-        _atomic_bytes(path, encode_depth_png(depth, DEPTH_SCALE, path))
-    _atomic_bytes(Path(f"{base}_mask.png"), encode_png(np.where(seg_idx > 0, 255, 0).astype(np.uint8)))
-    _atomic_bytes(Path(f"{base}_seg.png"), encode_png(seg_idx))
-    camera_json = {**frame.intrinsics.to_dict(), "depth_scale": DEPTH_SCALE,
-                   "depth_units": "_perfect/_stereo_depth.png are uint16 z-depth; metres = "
-                                  "value * depth_scale; 0 = no reading"}
-    _atomic_bytes(Path(f"{base}_camera.json"), (json.dumps(camera_json, indent=1) + "\n").encode())
-    if keep:
-        text = geometry.format_jacquard(np.array(keep))
-        _atomic_bytes(Path(f"{base}_grasps.txt"), text.encode())
+    _write_frame(folder / prefix, frame, index_of, np.array(keep).reshape(-1, 5))
+    view_stats = []
+    for v, (frame_v, domain_v) in enumerate(views, start=1):
+        labels = project_grasps(np.asarray(grasps)[success], np.asarray(targets)[success],
+                                frame, frame_v, config.approach)
+        _write_frame(folder / scene_paths(root, plan, v)[1], frame_v, index_of, labels)
+        view_stats.append({"view": v, "grasps": int(len(labels)),
+                           "camera": {"intrinsics": frame_v.intrinsics.to_dict(),
+                                      "T_world_camera": frame_v.T_world_camera.tolist()},
+                           "domain": domain_v.to_dict()})
+    labelled_images = int(len(keep) > 0) + sum(int(vs["grasps"] > 0) for vs in view_stats)
     stats = {"scene": plan.name, "index": int(index), "grasps": len(keep),
              "candidates": int(len(grasps)), "outcomes": dict(reasons),
              "candidate_outcomes": outcomes,
+             "views": 1 + len(views), "labelled_images": labelled_images,
+             "labels": len(keep) + sum(vs["grasps"] for vs in view_stats),
              "s_build_render": t_render - t0, "s_label": t_label - t_render,
              "s_total": time.perf_counter() - t0,
              # this process's CPU seconds: what the scene costs on an idle core
@@ -191,11 +217,88 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
             "config": {k: (list(v) if isinstance(v, tuple) else v)
                        for k, v in config.__dict__.items()},
             "domain": domain.to_dict() if domain is not None else None,
+            "views": view_stats,
             "stats": stats}
     for obj in meta["objects"]:
         obj["seg_index"] = index_of[obj["body"]]
-    _atomic_bytes(Path(f"{base}_scene.json"), (json.dumps(meta, indent=1) + "\n").encode())
+    _atomic_bytes(folder / f"{prefix}_scene.json", (json.dumps(meta, indent=1) + "\n").encode())
     return stats
+
+
+def _write_frame(base: Path, frame, index_of: dict, labels: np.ndarray) -> None:
+    """One image's files (module doc), ``_grasps.txt`` only when ``labels`` has any."""
+    seg_idx = np.zeros(frame.seg.shape, np.uint8)
+    for b, k in index_of.items():
+        seg_idx[frame.seg == b] = k
+    _atomic_bytes(Path(f"{base}_RGB.png"), encode_png(cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)))
+    for kind, depth in (("perfect", frame.perfect_depth), ("stereo", frame.depth)):
+        path = Path(f"{base}_{kind}_depth.png")
+        _atomic_bytes(path, encode_depth_png(depth, DEPTH_SCALE, path))
+    _atomic_bytes(Path(f"{base}_mask.png"), encode_png(np.where(seg_idx > 0, 255, 0).astype(np.uint8)))
+    _atomic_bytes(Path(f"{base}_seg.png"), encode_png(seg_idx))
+    camera_json = {**frame.intrinsics.to_dict(), "depth_scale": DEPTH_SCALE,
+                   "depth_units": "_perfect/_stereo_depth.png are uint16 z-depth; metres = "
+                                  "value * depth_scale; 0 = no reading"}
+    _atomic_bytes(Path(f"{base}_camera.json"), (json.dumps(camera_json, indent=1) + "\n").encode())
+    if len(labels):
+        _atomic_bytes(Path(f"{base}_grasps.txt"), geometry.format_jacquard(labels).encode())
+
+
+def project_grasps(grasps: np.ndarray, targets: np.ndarray, source, view, approach: str,
+                   tolerance_m: float = VISIBLE_TOLERANCE_M) -> np.ndarray:
+    """Image grasps (N, 5) of frame ``source`` → the same 3-D grasps in frame ``view``'s
+    pixels, only those ``view`` sees (M ≤ N rows).
+
+    Each grasp becomes its 3-D pose as the trial executed it (:func:`~egagrasp.camera.
+    grasp_to_pose` on the source's perfect depth, ``approach``), whose centre and fingers are
+    projected into ``view`` (:func:`~egagrasp.camera.pose_to_pixel`; jaw = the finger pad's
+    width at the centre's depth).  Kept where, in ``view``: both fingers are inside the image,
+    the centre pixel shows the grasp's ``targets`` body, and the centre deprojected with the
+    view's perfect depth lies within ``tolerance_m`` of the grasp centre (visible, not
+    occluded) — so the label read back from ``view`` is the grasp that was verified.
+    """
+    from egagrasp.camera import (
+        NoDepthError,
+        deproject,
+        grasp_to_pose,
+        invert_transform,
+        pose_to_pixel,
+        transform_points,
+    )
+
+    from .gripper import PAD_WIDTH
+
+    k, h, w = view.intrinsics, view.seg.shape[0], view.seg.shape[1]
+    T_view_world = invert_transform(view.T_world_camera)
+    out = []
+    for g, target in zip(np.asarray(grasps).reshape(-1, 5), np.asarray(targets).ravel(),
+                         strict=True):
+        try:
+            pose = grasp_to_pose(g, source.perfect_depth, source.intrinsics,
+                                 source.T_world_camera, approach=approach)
+        except NoDepthError:
+            continue
+        z = float(transform_points(T_view_world, pose.p_base[None])[0, 2])
+        if not z > 0:
+            continue  # behind the camera
+        gv = pose_to_pixel(pose.p_base, pose.R_base_gripper, pose.width_m, k,
+                           view.T_world_camera, jaw=PAD_WIDTH * float(k.fx) / z)
+        axis = geometry.opening_axis(gv[geometry.ANGLE]) * gv[geometry.OPENING] / 2
+        ends = np.array([gv[:2] - axis, gv[:2] + axis])
+        if not (np.all(ends >= 0) and np.all(ends[:, 0] <= w - 1)
+                and np.all(ends[:, 1] <= h - 1)):
+            continue
+        c, r = int(round(gv[0])), int(round(gv[1]))
+        if not (0 <= r < h and 0 <= c < w) or int(view.seg[r, c]) != int(target):
+            continue
+        zd = float(view.perfect_depth[r, c])
+        if not (np.isfinite(zd) and zd > 0):
+            continue
+        seen = view.T_world_camera[:3, :3] @ deproject(gv[0], gv[1], zd, k) \
+            + view.T_world_camera[:3, 3]
+        if np.linalg.norm(seen - pose.p_base) <= tolerance_m:
+            out.append(gv)
+    return np.array(out, dtype=np.float64).reshape(-1, 5)
 
 
 def label_candidates(world, gripper, frame, bodies, grasps, targets, approach: str,
@@ -247,22 +350,33 @@ def label_candidates(world, gripper, frame, bodies, grasps, targets, approach: s
     return outcomes
 
 
-def _randomised_frame(world, scene, plan, renderer: str):
-    """Draw the scene's domain, dress the world for it, render and degrade the frame."""
+def _randomised_frame(world, scene, plan, renderer: str, view: int = 0, first=None):
+    """Draw the scene's domain, dress the world for it, render and degrade the frame.
+
+    ``view`` 0 draws everything and places the scenery (boards, tray rims, mats) in the
+    world; view v ≥ 1 (``first`` = view 0's domain) draws its own camera, light, colours,
+    textures and sensor from generators of its own and keeps view 0's scenery, which is
+    part of the physical scene."""
+    import dataclasses
+
     from egagrasp.camera import camera_pose
 
     from . import materials as mat
     from .camera import SimCamera
     from .domain import draw_domain, object_footprints, sensor_artefacts, texture
 
-    rng = plan.rng("domain")
+    tag = "" if view == 0 else f"-view{view}"
+    rng = plan.rng("domain" + tag)
     centre = (np.mean([world.position(b) for b in scene.bodies], axis=0) if scene.bodies
               else np.zeros(3))
-    # the scenery (boards, tray rims, mats) keeps clear of the objects' footprints
+    # the scenery keeps clear of the objects' footprints
     dom = draw_domain(rng, (float(centre[0]), float(centre[1]), 0.0), len(scene.bodies),
                       footprints=object_footprints(world, scene.bodies))
-    for half, pos, rgba in dom.scenery:  # static; recorded, so restored states keep them
-        world.add_box(tuple(half), tuple(pos), mass=0.0, rgba=tuple(rgba), register=False)
+    if view == 0:
+        for half, pos, rgba in dom.scenery:  # static; recorded, so restored states keep them
+            world.add_box(tuple(half), tuple(pos), mass=0.0, rgba=tuple(rgba), register=False)
+    else:
+        dom = dataclasses.replace(dom, scenery=first.scenery, scenery_kind=first.scenery_kind)
     p = world.p
     p.changeVisualShape(world.table, -1, rgbaColor=[*dom.table_rgb, 1.0])
     for b, rgb in zip(scene.bodies, dom.object_rgb, strict=False):
@@ -271,9 +385,9 @@ def _randomised_frame(world, scene, plan, renderer: str):
     k = dom.camera_intrinsics()
     cam = SimCamera(k, camera_pose(dom.distance, dom.tilt_deg, dom.azimuth_deg, dom.target),
                     far=4.0, renderer=renderer, noise=mat.StereoNoise(), light=dom.light)
-    frame = cam.capture(world, scene.materials, plan.rng("camera"))
+    frame = cam.capture(world, scene.materials, plan.rng("camera" + tag))
     frame.rgb = texture(frame.rgb, frame.seg, dom, world.table, scene.bodies)
-    frame.depth = sensor_artefacts(frame.depth, frame.rgb, k, dom.sensor, plan.rng("sensor"))
+    frame.depth = sensor_artefacts(frame.depth, frame.rgb, k, dom.sensor, plan.rng("sensor" + tag))
     return frame, dom
 
 
@@ -291,7 +405,7 @@ class GenerateSummary:
 
     done: int = 0
     skipped: int = 0
-    labelled: int = 0  # scenes with at least one verified grasp
+    labelled: int = 0  # images with at least one verified grasp (all views of a scene)
     grasps: int = 0
     seconds: float = 0.0
     workers: int = 1
@@ -334,7 +448,7 @@ def settings_of(config: GenerateConfig) -> dict:
 
     out = {k: (list(v) if isinstance(v, tuple) else v) for k, v in config.__dict__.items()
            if k != "scenes" and not (k == "kinds" and tuple(v) == KINDS)
-           and not (k == "distance_m" and v == 0.8)}
+           and not (k == "distance_m" and v == 0.8) and not (k == "views" and v == 1)}
     if config.domain == "random" and DOMAIN_VERSION != 1:
         out["domain_version"] = DOMAIN_VERSION
     return out
@@ -387,7 +501,7 @@ def generate(root: str | os.PathLike, config: GenerateConfig, workers: int = 1,
     def record(stats: dict) -> None:
         summary.done += 1
         summary.grasps += stats["grasps"]
-        summary.labelled += int(stats["grasps"] > 0)
+        summary.labelled += stats.get("labelled_images", int(stats["grasps"] > 0))
         summary.outcomes.update(stats["outcomes"])
         bar.update(1)
         bar.set_postfix(grasps=summary.grasps)

@@ -52,7 +52,8 @@ def _read_json(path: Path) -> dict:
 
 
 def scan_scenes(root: str | os.PathLike) -> dict[int, dict]:
-    """Finished scenes of a generated folder: scene index → {labelled, grasps, path}."""
+    """Finished scenes of a generated folder: scene index → {labelled (images with labels,
+    every view of the scene), grasps (verified), path}."""
     out: dict[int, dict] = {}
     for p in Path(root).rglob("*_scene.json"):
         stats = _read_json(p).get("stats") or {}
@@ -61,7 +62,9 @@ def scan_scenes(root: str | os.PathLike) -> dict[int, dict]:
         except (KeyError, TypeError, ValueError):
             raise ValueError(f"{p}: no stats.index / stats.grasps (not written by "
                              "egagrasp sim generate?)") from None
-        out[index] = {"grasps": grasps, "labelled": grasps > 0, "path": p}
+        # scenes of several views (``--views``) label several images
+        images = int(stats.get("labelled_images", int(grasps > 0)))
+        out[index] = {"grasps": grasps, "labelled": images, "path": p}
     return out
 
 
