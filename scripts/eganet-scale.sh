@@ -25,6 +25,11 @@
 #                              of IMAGES training images (the data-size curve: 741, 2500);
 #                              one thread, resumable per epoch; run folder WORK/runs/NAME[-N]
 #                              e.g.  bash scripts/eganet-scale.sh WORK "train-ggcnn2 741"
+#   eval-RUN                   the run folder RUN's figures: the rectangle metric on val/iso and
+#                              val/clutter, sim benchmark isolated and clutter on test objects
+#                              (seed 4242, 50 trials, the dataset's materials and kinds) —
+#                              what chooses — and scripts/measure_real.py on the shared real
+#                              samples (reported, never used to choose); WORK/runs/RUN.eval.jsonl
 #   status                     scenes done / labelled images / grasps per folder
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
 # Proportions (by image): 60 % isolated (Jacquard's and Cornell's look: one object), 20 % each
@@ -36,7 +41,9 @@
 # Session 9–10's folders (iso-a v1, iso-b, clutter-a: one view per scene, 4,894 images) were
 # on a machine that is gone; the steps above replace them.
 # Environment: WORKERS (default 2), NICE (default 10: the machine stays usable), MATERIALS,
-# VIEWS (default 5).
+# VIEWS (default 5); for train steps TRAIN_ROOT (default WORK/data/train), BUDGET (training
+# samples: epochs = BUDGET / IMAGES, the same optimiser steps at every point of the curve),
+# EPOCHS, TAG (appended to the run folder's name).
 set -euo pipefail
 cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
@@ -55,10 +62,13 @@ gen() {  # folder scenes layout objects seed [views]
     --no-progress --json >> "$WORK/logs/${1//\//-}.jsonl" 2>> "$WORK/logs/${1//\//-}.err"
   echo "$(date -Is) done $1" >> "$WORK/logs/steps.log"
 }
-train() {  # config name, [training images]; equal optimiser steps for a subset (EPOCHS)
-  local name=$1 images=${2:-} run="$WORK/runs/$1${2:+-$2}" extra=()
+train() {  # config name, [training images]; the epochs: EPOCHS, or BUDGET samples / images
+  local name=$1 images=${2:-} run="$WORK/runs/$1${2:+-$2}${TAG:+-$TAG}" extra=()
   if [ -n "$images" ]; then extra=(--set "train_images=$images"); fi
-  if [ -n "${EPOCHS:-}" ]; then extra+=(--epochs "$EPOCHS"); fi
+  if [ -n "${EPOCHS:-}" ]; then extra+=(--epochs "$EPOCHS")
+  elif [ -n "${BUDGET:-}" ] && [ -n "$images" ]; then
+    extra+=(--epochs $(( (BUDGET + images / 2) / images )))
+  fi
   mkdir -p "$WORK/runs"
   if [ -f "$run/results.json" ]; then return 0; fi
   echo "$(date -Is) start train $name ${images:-all}" >> "$WORK/logs/steps.log"
@@ -67,13 +77,35 @@ train() {  # config name, [training images]; equal optimiser steps for a subset 
       >> "$run.log" 2>&1
   else
     OMP_NUM_THREADS=1 nice -n "$NICE" egagrasp train --config "configs/scale-$name.yaml" \
-      --root "$WORK/data/train" --out "$run" --workers 1 --no-progress "${extra[@]}" \
+      --root "${TRAIN_ROOT:-$WORK/data/train}" --out "$run" --workers 1 --no-progress "${extra[@]}" \
       >> "$run.log" 2>&1
   fi
   echo "$(date -Is) done train $name ${images:-all}" >> "$WORK/logs/steps.log"
 }
+evaluate() {  # run folder name: the choice's figures (simulated only) + the real samples
+  local run="$WORK/runs/$1" out="$WORK/runs/$1.eval.jsonl" w
+  w="$run/best.pt"; [ -f "$w" ] || w="$run/last.pt"
+  [ -f "$out" ] && return 0
+  echo "$(date -Is) start eval $1" >> "$WORK/logs/steps.log"
+  for part in iso clutter; do  # held-out scenes of train objects, never trained on
+    echo "{\"run\": \"$1\", \"what\": \"val-$part\", \"result\": $(OMP_NUM_THREADS=2 \
+      egagrasp evaluate --dataset folder --root "$WORK/data/val/$part" --depth stereo \
+      --split all --weights "$w" --json)}" >> "$out.tmp"
+  done
+  for layout in isolated clutter; do  # test objects, seed 4242: chosen once, never tuned on
+    echo "{\"run\": \"$1\", \"what\": \"sim-$layout\", \"result\": $(OMP_NUM_THREADS=2 \
+      egagrasp sim benchmark --weights "$w" --layout "$layout" --objects test \
+      --materials opaque,opaque,transparent,specular --kinds all --trials "${TRIALS:-50}" \
+      --seed 4242 --no-progress --json)}" >> "$out.tmp"
+  done
+  OMP_NUM_THREADS=2 python scripts/measure_real.py "$w" --json "$run.real.json" \
+    > "$run.real.log" 2>&1 || true  # reported for every candidate, never used to choose
+  mv "$out.tmp" "$out"
+  echo "$(date -Is) done eval $1" >> "$WORK/logs/steps.log"
+}
 for step in "${STEPS[@]}"; do
   case $step in
+    eval-*) evaluate "${step#eval-}" ;;
     train-*\ *) name=${step%% *}; train "${name#train-}" "${step#* }" ;;
     train-*) train "${step#train-}" ;;
     gen-iso-a) gen train/iso-a 600 isolated train 2231 ;;
