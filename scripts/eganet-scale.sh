@@ -13,9 +13,9 @@
 # candidates per scene; VIEWS images per training scene, default 5 — Jacquard's own ratio of
 # renders per object — each view its own camera, light, colours and sensor, the scene's
 # verified grasps projected into every view that sees them):
-#   gen-iso-a, gen-iso-b       isolated, 600 scenes each (seeds 2231, 2241)
-#   gen-nonclutter-a, -b       non-clutter, 4 objects, 200 scenes each (seeds 2232, 2242)
-#   gen-clutter-a, -b          clutter, 5 objects, 200 scenes each (seeds 2233, 2243)
+#   gen-iso-a, gen-iso-b       isolated, 600 and 850 scenes (seeds 2231, 2241)
+#   gen-nonclutter-a, -b       non-clutter, 4 objects, 200 and 150 scenes (seeds 2232, 2242)
+#   gen-clutter-a, -b          clutter, 5 objects, 200 and 150 scenes (seeds 2233, 2243)
 #   gen-val                    held-out scenes of train objects for choosing, one view each:
 #                              200 isolated + 60 clutter (seeds 2291, 2292; never trained on)
 #   gen-all                    gen-val, then the a steps, then the b steps (≈ 10,000 labelled
@@ -32,9 +32,9 @@
 #                              samples (reported, never used to choose); WORK/runs/RUN.eval.jsonl
 #   status                     scenes done / labelled images / grasps per folder
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
-# Proportions (by image): 60 % isolated (Jacquard's and Cornell's look: one object), 20 % each
-# non-clutter and clutter (the RealSense bin frames and the robot cell); a multi-object scene
-# costs about twice an isolated one's trials.
+# Proportions (by image): about 65 % isolated (Jacquard's and Cornell's look: one object),
+# 17 % each non-clutter and clutter (the RealSense bin frames and the robot cell); a multi-object
+# scene's image costs about twice an isolated one's.
 # Materials: per object half opaque, a quarter glass, a quarter metal
 # (MATERIALS=opaque,opaque,transparent,specular: the list is drawn from uniformly) — the
 # paper's transparent and specular objects, as the glass/metal camera model renders them.
@@ -109,11 +109,11 @@ for step in "${STEPS[@]}"; do
     train-*\ *) name=${step%% *}; train "${name#train-}" "${step#* }" ;;
     train-*) train "${step#train-}" ;;
     gen-iso-a) gen train/iso-a 600 isolated train 2231 ;;
-    gen-iso-b) gen train/iso-b 600 isolated train 2241 ;;
+    gen-iso-b) gen train/iso-b 850 isolated train 2241 ;;
     gen-nonclutter-a) gen train/nonclutter-a 200 nonclutter train 2232 ;;
-    gen-nonclutter-b) gen train/nonclutter-b 200 nonclutter train 2242 ;;
+    gen-nonclutter-b) gen train/nonclutter-b 150 nonclutter train 2242 ;;
     gen-clutter-a) gen train/clutter-a 200 clutter train 2233 ;;
-    gen-clutter-b) gen train/clutter-b 200 clutter train 2243 ;;
+    gen-clutter-b) gen train/clutter-b 150 clutter train 2243 ;;
     gen-val)
       gen val/iso 200 isolated train 2291 1
       gen val/clutter 60 clutter train 2292 1
