@@ -263,3 +263,26 @@ def test_datasets_fit_every_frame(frame):
     make_input(None, depth, prep, k, table=table)
     make_input(None, depth, prep, k, table=table)
     assert table.kept == 1
+
+
+def test_a_kept_plane_runs_nothing_of_the_fit(frame, monkeypatch):
+    """From the second kept frame on, only the cheap check runs: no sample, no RANSAC, no
+    plane axes, no projection factors (all kept with the plane), and the same view."""
+    rgb, depth, k = frame
+    table = PlaneCache()
+    topdown_view(depth, k, None, table=table)  # fits
+    topdown_view(depth, k, None, table=table)  # kept: keeps the grid's factors too
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("part of the plane fit ran for a kept plane")
+
+    for module, name in ((topdown, "_fit_pixels"), (topdown, "_plane_axes"),
+                         (topdown, "_grid_terms"), (table_plane, "_grid_terms"),
+                         (table_plane, "_fit_sample"), (table_plane, "_plane_axes")):
+        monkeypatch.setattr(module, name, refuse)
+    kept = topdown_view(new_frame(depth), k, None, table=table)
+    assert table.last["plane"] == "kept" and table.kept == 2
+    monkeypatch.undo()
+    fresh_plane = topdown_view(new_frame(depth), k, None, plane=table.plane)
+    np.testing.assert_array_equal(kept.height, fresh_plane.height)
+    np.testing.assert_array_equal(kept.observed, fresh_plane.observed)

@@ -17,6 +17,9 @@ Frames as in :mod:`egagrasp.topdown`: ``p_camera`` in the OpenCV camera frame, t
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +31,93 @@ __all__ = [
     "PLANE_THRESHOLD", "REUSE_MAX_DRIFT", "REUSE_MIN_SHARE", "REUSE_MIN_VALID", "REUSE_SAMPLE",
     "PlaneCache", "SupportPlane", "fit_plane", "fit_table",
 ]
+
+
+class _Scratch:
+    """Work arrays of the view, reused across calls (issue 26).
+
+    A fresh multi-megabyte temporary costs its page faults on every frame (measured on the
+    1280×720 frame: ~4,600 faults, about as long as the arithmetic, on a busy 2-core machine);
+    one reused from the last frame costs none.  :meth:`lend` lends the calling thread a set
+    of named buffers for the duration of a ``with`` block (a view); :meth:`get` inside it
+    hands out a view of the named buffer, grown to the largest size asked for so far, valid
+    until the block ends or the same name is asked for again.  Outside a block :meth:`get`
+    is ``np.empty``.  Sets are kept for reuse in a small pool, so the memory follows how many
+    views run at the same time (one in a planner or the service), not how many threads ever
+    built one.
+    """
+
+    #: sets kept for reuse (more views at once than this allocate their own)
+    KEEP = 4
+
+    def __init__(self) -> None:
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self._free: list[dict[str, np.ndarray]] = []
+
+    @contextmanager
+    def lend(self) -> Iterator[None]:
+        if getattr(self._local, "arrays", None) is not None:  # already inside one
+            yield
+            return
+        with self._lock:
+            arrays = self._free.pop() if self._free else {}
+        self._local.arrays = arrays
+        try:
+            yield
+        finally:
+            self._local.arrays = None
+            with self._lock:
+                if len(self._free) < self.KEEP:
+                    self._free.append(arrays)
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        arrays = getattr(self._local, "arrays", None)
+        if arrays is None:
+            return np.empty(shape, dtype)
+        n = int(np.prod(shape))
+        a = arrays.get(name)
+        if a is None or a.dtype != dtype or a.size < n:
+            a = arrays[name] = np.empty(n, dtype)
+        return a[:n].reshape(shape)
+
+
+#: the view's work arrays (:class:`_Scratch`)
+SCRATCH = _Scratch()
+
+#: ``range_to_z``'s per-pixel norm of the last few cameras: (intrinsics, shape) → H×W float64
+_RANGE_NORMS: dict[tuple, np.ndarray] = {}
+_RANGE_NORMS_LOCK = threading.Lock()
+
+
+def _range_norm(k: CameraIntrinsics, shape: tuple[int, int]) -> np.ndarray:
+    """sqrt(u² + v² + 1) of every pixel (:func:`~egagrasp.topdown.range_to_z`'s arithmetic),
+    computed once per camera and image size."""
+    key = ((k.fx, k.fy, k.cx, k.cy), tuple(shape))
+    norm = _RANGE_NORMS.get(key)
+    if norm is None:
+        u = (np.arange(shape[1]) - k.cx) / k.fx
+        v = (np.arange(shape[0]) - k.cy) / k.fy
+        norm = np.sqrt(u[None, :] ** 2 + v[:, None] ** 2 + 1.0)
+        norm.flags.writeable = False
+        with _RANGE_NORMS_LOCK:
+            while len(_RANGE_NORMS) >= 4:
+                _RANGE_NORMS.pop(next(iter(_RANGE_NORMS)))
+            _RANGE_NORMS[key] = norm
+    return norm
+
+
+def _frame_z(depth: np.ndarray, k: CameraIntrinsics, depth_is_range: bool) -> np.ndarray:
+    """A float32 frame as full-resolution z-depth (m): ``depth`` itself, or a range image
+    converted with :func:`~egagrasp.topdown.range_to_z`'s arithmetic into a work array
+    (:data:`SCRATCH`: valid inside the caller's ``SCRATCH.lend()``)."""
+    if not depth_is_range:
+        return depth
+    d64 = SCRATCH.get("range_z64", depth.shape, np.float64)
+    np.divide(depth, _range_norm(k, depth.shape), out=d64)
+    z = SCRATCH.get("range_z", depth.shape, np.float32)
+    np.copyto(z, d64, casting="same_kind")
+    return z
 
 
 def _deproject_flat(d: np.ndarray, flat: np.ndarray, stride: int, k: CameraIntrinsics
@@ -225,10 +315,11 @@ class PlaneCache:
         self._coef = np.zeros((0, 3))
         self._tilt0 = np.zeros(3)
         self._terms: tuple | None = None
+        self._axes: np.ndarray | None = None
 
     def clear(self) -> None:
         """Forget the kept plane (the next frame is fitted)."""
-        self.plane, self._key, self._terms = None, (), None
+        self.plane, self._key, self._terms, self._axes = None, (), None, None
         self._rows = self._cols = np.zeros(0, np.int64)
         self._coef = np.zeros((0, 3))
 
@@ -245,7 +336,9 @@ class PlaneCache:
         r, c = rows[inl], cols[inl]
         rays = np.column_stack([(c - k.cx) / k.fx, (r - k.cy) / k.fy, np.ones(len(r))])
         # per pixel: plane x, plane y and n·p of its point, per metre of z
-        self._coef = rays @ _plane_axes(plane.normal).T
+        self._axes = _plane_axes(plane.normal)
+        self._axes.flags.writeable = False  # shared by the views of the kept plane
+        self._coef = rays @ self._axes.T
         self._rows, self._cols = r, c
         self.plane, self._key, self._terms = plane, key, None
         # the residual tilt of these pixels at fit time (the bend's fit leaves ~0.5 mm):
@@ -261,6 +354,13 @@ class PlaneCache:
         a = np.column_stack([np.ones(len(x)), x, y])
         return a, _lstsq_small(a, h)
 
+    def axes(self) -> np.ndarray:
+        """:func:`_plane_axes` of the kept plane (computed when it was kept)."""
+        if self._axes is None:
+            self._axes = _plane_axes(self.plane.normal)
+            self._axes.flags.writeable = False
+        return self._axes
+
     def grid_terms(self, shape: tuple[int, int], stride: int, k: CameraIntrinsics,
                    axes: np.ndarray) -> tuple:
         """:func:`_grid_terms` of the kept plane for a ``stride``-th sub-grid of ``shape``,
@@ -270,11 +370,12 @@ class PlaneCache:
             self._terms = (key, _grid_terms(shape, stride, k, self.plane, axes))
         return self._terms[1]
 
-    def check(self, z: np.ndarray, valid: np.ndarray, key: tuple = ()
+    def check(self, z: np.ndarray, valid: np.ndarray | None, key: tuple = ()
               ) -> SupportPlane | None:
         """The kept plane if the frame (full-resolution z-depth ``z`` m and its ``valid``
-        mask, as :func:`~egagrasp.topdown.topdown_view` reads them) still fits it (class doc),
-        else None (and ``last["why"]`` says which condition failed)."""
+        mask, as :func:`~egagrasp.topdown.topdown_view` reads them; None = a reading inside
+        5 cm–10 m, tested at the kept pixels only) still fits it (class doc), else None (and
+        ``last["why"]`` says which condition failed)."""
         self.last = {"plane": "fitted", "points": 0}
         if self.plane is None:
             self.last["why"] = "no plane kept yet"
@@ -283,8 +384,13 @@ class PlaneCache:
             self.last["why"] = "another camera or workspace"
             return None
         n = len(self._rows)
-        ok = valid[self._rows, self._cols]
-        zz = z[self._rows, self._cols][ok].astype(np.float64)
+        zz = z[self._rows, self._cols]
+        if valid is None:
+            with np.errstate(invalid="ignore"):
+                ok = (zz > 0.05) & (zz < 10.0)
+        else:
+            ok = valid[self._rows, self._cols]
+        zz = zz[ok].astype(np.float64)
         self.last["points"] = n
         if len(zz) < self.min_valid * n:
             self.last["why"] = (f"{len(zz)} of the {n} table pixels have depth (< "
@@ -423,13 +529,14 @@ def _fit_sample(sub: np.ndarray, rng: np.random.Generator, iterations: int = 256
 
 
 def _grid_terms(shape: tuple[int, int], stride: int, k: CameraIntrinsics,
-                plane: SupportPlane, axes: np.ndarray
+                plane: SupportPlane, axes: np.ndarray, scratch: bool = False
                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
     """The per-pixel factors of :func:`~egagrasp.topdown._project_grid` for a
     ``stride``-th sub-grid of ``shape`` (H, W): ``(L, Q, X, Y)`` (each H×W float64, ``Q``
     None for a flat surface) with height = offset − c0 + z·(L − z·Q), x = z·X, y = z·Y.  They
     depend on the camera and the plane only, so a kept plane (:class:`PlaneCache`) keeps them
-    too."""
+    too.  ``scratch``: written into work arrays (:data:`SCRATCH`) —
+    a frame whose plane was fitted uses them once."""
     hs, ws = shape
     cu = (np.arange(ws) * stride - k.cx) / k.fx  # x / z of each column
     rv = (np.arange(hs) * stride - k.cy) / k.fy  # y / z of each row
@@ -441,12 +548,17 @@ def _grid_terms(shape: tuple[int, int], stride: int, k: CameraIntrinsics,
     # minus the bend c0 + z(c1 X + c2 Y) + z²(c3 X² + c4 XY + c5 Y²): h = offset − c0 +
     # z·(L − z·Q), L separable, Q = a row term + a column term + two rank-one products
     lc, lr = nc - c1 * a - c2 * e, nr - c1 * b - c2 * f
+    def grid(name: str) -> np.ndarray:
+        return SCRATCH.get(name, (hs, ws), np.float64) if scratch else np.empty((hs, ws))
+
     with np.errstate(invalid="ignore", over="ignore"):
-        hg = np.add.outer(lr, lc)
+        hg = np.add(lr[:, None], lc[None, :], out=grid("terms_l"))  # = np.add.outer
         q = None
         if c3 or c4 or c5:
-            q = np.add.outer(c3 * b * b + c4 * b * f + c5 * f * f,
-                             c3 * a * a + c4 * a * e + c5 * e * e)
-            q += np.multiply.outer(2 * c3 * b + c4 * f, a)
-            q += np.multiply.outer(c4 * b + 2 * c5 * f, e)
-        return hg, q, np.add.outer(b, a), np.add.outer(f, e)
+            q = np.add((c3 * b * b + c4 * b * f + c5 * f * f)[:, None],
+                       (c3 * a * a + c4 * a * e + c5 * e * e)[None, :], out=grid("terms_q"))
+            t = grid("terms_t")
+            q += np.multiply((2 * c3 * b + c4 * f)[:, None], a[None, :], out=t)
+            q += np.multiply((c4 * b + 2 * c5 * f)[:, None], e[None, :], out=t)
+        return (hg, q, np.add(b[:, None], a[None, :], out=grid("terms_x")),
+                np.add(f[:, None], e[None, :], out=grid("terms_y")))

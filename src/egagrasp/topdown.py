@@ -47,13 +47,14 @@ from egagrasp.table_plane import (  # the plane fit and the kept plane; public n
     REUSE_MIN_SHARE,
     REUSE_MIN_VALID,
     REUSE_SAMPLE,
+    SCRATCH,
     PlaneCache,
     SupportPlane,
     _deproject_flat,
     _fit_pixels,
+    _frame_z,
     _grid_terms,
     _plane_axes,
-    _z_grid,
     fit_plane,
     fit_table,
 )
@@ -100,26 +101,91 @@ def _deproject_grid(depth: np.ndarray, k: CameraIntrinsics, stride: int = 1
     return _deproject_flat(d, flat, stride, k)
 
 
-def _median_valid(z: np.ndarray, valid: np.ndarray, n: int) -> float:
-    """``np.nanmedian`` of the valid readings (``n`` of them) without sorting them all: a
-    sample brackets the middle, only the readings inside the bracket are partitioned."""
+def _median_valid(z: np.ndarray, valid: np.ndarray | None, n: int) -> float:
+    """``np.nanmedian`` of the valid readings (``n`` of them; ``valid`` None = a reading
+    inside 5 cm–10 m) without sorting them all: a sample brackets the middle, only the
+    readings inside the bracket are partitioned."""
+    a, b = _median_bracket(z, valid, n)
+    return a if a == b else _median_inside(z, n, a, b)
+
+
+def _median_bracket(z: np.ndarray, valid: np.ndarray | None, n: int, far: int | None = None
+                    ) -> tuple[float, float]:
+    """Bounds ``(a, b)`` of the median of the ``n`` valid readings of ``z`` (``valid`` None =
+    inside 5 cm–10 m; ``far``: how many readings are ≥ 10 m, where known): two values of a
+    sample around its middle, confirmed by counting the frame's readings below and above
+    them (comparisons into a work array, no copy); ``(m, m)`` with the exact median ``m``
+    where the sample cannot bracket it (small frames, an unlucky draw)."""
     lo_k, hi_k = (n - 1) // 2, n // 2
-    zf, vf = z.reshape(-1), valid.reshape(-1)
-    s = zf[::61][vf[::61]]
+    zf = z.reshape(-1)
+    s = zf[::61]
+    with np.errstate(invalid="ignore"):
+        s = s[valid.reshape(-1)[::61]] if valid is not None else s[(s > 0.05) & (s < 10.0)]
     if n > 20000 and len(s) > 200:
         m = len(s)
         w = int(4 * np.sqrt(m)) + 8
         ia, ib = max(0, lo_k * m // n - w), min(m - 1, hi_k * m // n + w)
         s = np.partition(s, [ia, ib])
         a, b = float(s[ia]), float(s[ib])
+        buf = SCRATCH.get("frame_mask", zf.shape, bool)
         with np.errstate(invalid="ignore"):
-            below = n - (int(np.count_nonzero(zf >= a)) - int(np.count_nonzero(zf >= 10.0)))
+            if far is None:
+                far = int(np.count_nonzero(np.greater_equal(zf, 10.0, out=buf)))
+            below = n - (int(np.count_nonzero(np.greater_equal(zf, a, out=buf))) - far)
             if below <= lo_k:
-                mid = zf[(zf >= a) & (zf <= b)]
-                if below + len(mid) > hi_k:
-                    p = np.partition(mid, [lo_k - below, hi_k - below])
-                    return float(np.median(p[[lo_k - below, hi_k - below]]))
-    return float(np.median(zf[vf]))
+                upto = n - (int(np.count_nonzero(np.greater(zf, b, out=buf))) - far)
+                if upto > hi_k:  # readings ≤ b: the two middle ones lie in [a, b]
+                    return a, b
+    if valid is None:
+        with np.errstate(invalid="ignore"):
+            valid = (z > 0.05) & (z < 10.0)
+    m = float(np.median(zf[valid.reshape(-1)]))
+    return m, m
+
+
+def _median_inside(z: np.ndarray, n: int, a: float, b: float) -> float:
+    """The median of the ``n`` valid readings of ``z``, known to lie in [a, b]
+    (:func:`_median_bracket`): only the readings inside are partitioned."""
+    lo_k, hi_k = (n - 1) // 2, n // 2
+    zf = z.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        below = n - (int(np.count_nonzero(zf >= a)) - int(np.count_nonzero(zf >= 10.0)))
+        mid = zf[(zf >= a) & (zf <= b)]
+    p = np.partition(mid, [lo_k - below, hi_k - below])
+    return float(np.median(p[[lo_k - below, hi_k - below]]))
+
+
+def _sampling(footprint: float, resolution: float) -> tuple[int, int]:
+    """(stride, gap) of a frame whose source pixel covers ``footprint`` metres of the table:
+    every ``stride``-th pixel is splatted (about two points per map pixel) and the allowed
+    region closes gaps of ``gap`` map pixels.  Both are monotonic in the footprint."""
+    stride = max(1, int(round(resolution / (1.5 * footprint))))
+    return stride, max(2, int(np.ceil(stride * footprint / resolution)) + 1)
+
+
+def _frame_sampling(z: np.ndarray, n: int, far: int, k: CameraIntrinsics,
+                    resolution: float) -> tuple[int, int]:
+    """:func:`_sampling` at the median of the ``n`` valid depth readings of the frame
+    (``far`` readings lie at 10 m or more): from the bounds of :func:`_median_bracket` where
+    both give the same (almost always: the exact median is not needed then), else at the
+    exact median."""
+    f = max(k.fx, k.fy)
+    a, b = _median_bracket(z, None, n, far)
+    lo, hi = _sampling(a / f, resolution), _sampling(b / f, resolution)
+    if lo == hi:
+        return lo
+    return _sampling(_median_inside(z, n, a, b) / f, resolution)
+
+
+def _valid_count(z: np.ndarray) -> tuple[int, int]:
+    """How many readings of ``z`` lie inside 5 cm–10 m, and how many at 10 m or more (two
+    comparisons into a work array, no mask kept)."""
+    zf = z.reshape(-1)
+    buf = SCRATCH.get("frame_mask", zf.shape, bool)
+    with np.errstate(invalid="ignore"):
+        n = int(np.count_nonzero(np.greater(zf, 0.05, out=buf)))
+        far = int(np.count_nonzero(np.greater_equal(zf, 10.0, out=buf)))
+    return n - far, far
 
 
 def _percentile_exact(v: np.ndarray, q: float) -> float:
@@ -155,7 +221,7 @@ def _cache_key(k: CameraIntrinsics, shape: tuple[int, ...], depth_is_range: bool
                workspace: Workspace | None) -> tuple:
     """What a kept plane belongs to: the camera, the image size, the depth's kind and the
     workspace (its boxes, and its mask by identity: the planner passes the same array)."""
-    ws = None if workspace is None else (workspace.box_px, workspace.box_m,
+    ws = None if workspace is None else (workspace.box_px, workspace.box_m, workspace.reach_m,
                                          None if workspace.mask is None else id(workspace.mask))
     return ((k.fx, k.fy, k.cx, k.cy, k.width, k.height), tuple(shape), bool(depth_is_range), ws)
 
@@ -191,14 +257,22 @@ class Workspace:
 
     ``box_px``: (x0, y0, x1, y1) source pixels; ``mask``: H×W bool in source pixels;
     ``box_m``: (x0, y0, x1, y1) metres in the *plane* frame (origin below the camera centre,
-    axes as the map's), i.e. a rectangle on the table.
+    axes as the map's), i.e. a rectangle on the table; ``reach_m``: metres, the square of
+    ±``reach_m`` on the table (axes as the map's) around the point where the ray through the
+    image centre meets the fitted plane (flat part) — the view of an oblique camera stops
+    there instead of running out to the far floor (Cornell: 0.4 m keeps every label of the
+    shared images and cuts the 641×591 view to 337×336).
     """
 
     box_px: tuple[float, float, float, float] | None = None
     mask: np.ndarray | None = None
     box_m: tuple[float, float, float, float] | None = None
+    reach_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.reach_m is not None and not (np.isfinite(self.reach_m) and self.reach_m > 0):
+            raise ValueError(f"workspace reach_m must be a positive number of metres, got "
+                             f"{self.reach_m!r}")
         for name in ("box_px", "box_m"):
             box = getattr(self, name)
             if box is None:
@@ -407,20 +481,31 @@ def _nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Fill unknown pixels of ``values`` (H×W or H×W×C) from the nearest known pixel."""
     if known.all():
         return values
-    src = _nearest_source(known)
-    hh, ww = known.shape
-    return values.reshape(hh * ww, -1)[src].reshape(values.shape)
+    ri, ci = _nearest_indices(known)
+    return values[ri, ci]
 
 
-def _nearest_source(known: np.ndarray) -> np.ndarray:
-    """For every pixel of an H×W map, the flat index of the nearest ``known`` pixel: scipy's
-    exact Euclidean feature transform (the one the fill always used, so the same choice
-    where several are equally near), asked for the indices only (no distances)."""
+def _nearest_flat(known: np.ndarray) -> np.ndarray:
+    """For every pixel of an H×W map, the flat index of the nearest ``known`` pixel
+    (:func:`_nearest_indices`), an H×W int32 work array (:data:`SCRATCH`)."""
+    ri, ci = _nearest_indices(known)
+    flat = SCRATCH.get("fill_flat", known.shape, np.int32)
+    np.multiply(ri, known.shape[1], out=flat)
+    flat += ci
+    return flat
+
+
+def _nearest_indices(known: np.ndarray) -> np.ndarray:
+    """For every pixel of an H×W map, the (row, column) of the nearest ``known`` pixel
+    (2×H×W int32, a work array: :data:`SCRATCH`): scipy's exact Euclidean feature
+    transform (the one the fill always used, so the same choice where several are equally
+    near), asked for the indices only (no distances)."""
     from scipy import ndimage
 
-    ri, ci = ndimage.distance_transform_edt(~known, return_distances=False,
-                                            return_indices=True)
-    return (ri * known.shape[1] + ci).reshape(-1)
+    ft = SCRATCH.get("fill_indices", (2, *known.shape), np.int32)
+    ndimage.distance_transform_edt(~known, return_distances=False, return_indices=True,
+                                   indices=ft)
+    return ft
 
 
 def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrinsics,
@@ -432,27 +517,39 @@ def _project_grid(zs: np.ndarray, mask: np.ndarray, stride: int, k: CameraIntrin
     height, flat sub-grid index), row-major.  A point's coordinates are z · (a per-column
     term + a per-row term), so the whole grid costs a few passes; float64 throughout (the
     map cell of a point is a rounding of x, y).  ``terms``: :func:`_grid_terms` of this
-    grid, kept from an earlier frame (not modified); the same values either way."""
-    own = terms is None
-    hg, q, xg, yg = _grid_terms(zs.shape, stride, k, plane, axes) if own else terms
-    z = zs.astype(np.float64)
+    grid, kept from an earlier frame (not modified); the same values either way.  x, y, the
+    height and the index are work arrays or new (:data:`SCRATCH`)."""
+    hg, q, xg, yg = _grid_terms(zs.shape, stride, k, plane, axes, scratch=True) \
+        if terms is None else terms
+    shape = zs.shape
+    z = SCRATCH.get("proj_z", shape, np.float64)
+    np.copyto(z, zs)
+    h = SCRATCH.get("proj_h", shape, np.float64)
     with np.errstate(invalid="ignore", over="ignore"):
-        if q is not None:
-            if own:
-                q *= z
-                hg -= q
-            else:
-                hg = hg - q * z
-        elif not own:
-            hg = hg.copy()
-        hg *= z
-        hg += plane.offset - plane.curve[0]
-        keep = mask & (hg > HEIGHT_RANGE[0]) & (hg < 1.0)
+        if q is not None:  # h = (L − Q·z)·z + offset − c0
+            np.multiply(q, z, out=h)
+            np.subtract(hg, h, out=h)
+            h *= z
+        else:
+            np.multiply(hg, z, out=h)
+        h += plane.offset - plane.curve[0]
+        keep = SCRATCH.get("proj_keep", shape, bool)
+        np.greater(h, HEIGHT_RANGE[0], out=keep)
+        keep &= mask
+        keep &= np.less(h, 1.0, out=SCRATCH.get("proj_below", shape, bool))
         idx = np.flatnonzero(keep)
-        zk = z.reshape(-1)[idx]
-        x = xg.reshape(-1)[idx] * zk
-        y = yg.reshape(-1)[idx] * zk
-    return x, y, hg.reshape(-1)[idx], idx
+        n = len(idx)
+        zk = np.take(z.reshape(-1), idx, out=SCRATCH.get("proj_zk", (n,), np.float64),
+                     mode="clip")  # "clip": the indices are valid; no buffered copy
+        x = np.take(xg.reshape(-1), idx, out=SCRATCH.get("proj_x", (n,), np.float64),
+                    mode="clip")
+        x *= zk
+        y = np.take(yg.reshape(-1), idx, out=SCRATCH.get("proj_y", (n,), np.float64),
+                    mode="clip")
+        y *= zk
+        hk = np.take(h.reshape(-1), idx, out=SCRATCH.get("proj_hk", (n,), np.float64),
+                     mode="clip")
+    return x, y, hk, idx
 
 
 def _diamond(radius: int) -> np.ndarray:
@@ -510,8 +607,11 @@ def _percentile_window(a: np.ndarray, percentile: float, size: int) -> np.ndarra
 
     rank = int(float(size * size) * percentile / 100.0)
     p = np.pad(a, size // 2, mode="edge")
-    w = sliding_window_view(p, (size, size)).reshape(a.shape[0] * a.shape[1], size * size)
-    return np.partition(w, rank, axis=1)[:, rank].reshape(a.shape)
+    w = SCRATCH.get("ground_windows", (*a.shape, size, size), a.dtype)
+    np.copyto(w, sliding_window_view(p, (size, size)))
+    w = w.reshape(a.shape[0] * a.shape[1], size * size)
+    w.partition(rank, axis=1)  # in place: the rank-th value is the same whichever way
+    return w[:, rank].reshape(a.shape).copy()
 
 
 def _local_ground_fast(height: np.ndarray, resolution: float) -> np.ndarray:
@@ -568,36 +668,56 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
         raise ValueError(f"resolution must be positive (metres per pixel), got {resolution}")
     if ground not in ("plane", "local"):
         raise ValueError(f"ground must be 'plane' or 'local', got {ground!r}")
-    z, valid = _z_grid(d, intrinsics, depth_is_range)
-    n_valid = int(np.count_nonzero(valid))
+    with SCRATCH.lend():  # work arrays reused from the last view: no page faults
+        return _build_view(d, intrinsics, rgb, resolution, depth_is_range, workspace, plane,
+                           margin, rng, ground, table)
+
+
+def _build_view(d: np.ndarray, intrinsics: CameraIntrinsics, rgb: np.ndarray | None,
+                resolution: float, depth_is_range: bool, workspace: Workspace | None,
+                plane: SupportPlane | None, margin: int, rng: np.random.Generator | None,
+                ground: str, table: PlaneCache | None) -> TopDownView:
+    """:func:`topdown_view` of checked arguments; work arrays from :data:`SCRATCH` (lent by
+    the caller), nothing of them in the view returned."""
+    z = _frame_z(d, intrinsics, depth_is_range)  # no mask of the whole frame is kept
+    n_valid, n_far = _valid_count(z)
     if n_valid < 100:
         raise ValueError(f"depth has only {n_valid} valid pixels: cannot build the top-down "
                          "view (is the depth in metres, registered to this camera?)")
     # a source pixel's footprint on the table; sample about two points per map pixel
-    z_med = _median_valid(z, valid, n_valid)
-    footprint = z_med / max(intrinsics.fx, intrinsics.fy)
-    stride = max(1, int(round(resolution / (1.5 * footprint))))
-    zs, vs = z[::stride, ::stride], valid[::stride, ::stride]
+    stride, gap = _frame_sampling(z, n_valid, n_far, intrinsics, resolution)
+    zs = z[::stride, ::stride]
+    vs = SCRATCH.get("grid_valid", zs.shape, bool)
+    with np.errstate(invalid="ignore"):
+        np.greater(zs, 0.05, out=vs)
+        vs &= np.less(zs, 10.0, out=SCRATCH.get("grid_below", zs.shape, bool))
     src_mask = workspace.source_mask(d.shape) if workspace is not None else None
     ms = None if src_mask is None else src_mask[::stride, ::stride]
     if plane is None and table is not None:  # a fixed camera: is the kept plane still good?
         key = _cache_key(intrinsics, d.shape, depth_is_range, workspace)
-        plane = table.check(z, valid, key)
+        plane = table.check(z, None, key)
     if plane is None:
         flat = np.flatnonzero(vs)  # the points, in _deproject_grid's order
         fit = flat if ms is None else flat[ms.reshape(-1)[flat]]
         plane = _fit_pixels(zs, fit if len(fit) >= 3 else flat, stride, intrinsics, rng,
                             table=table, key=key if table is not None else ())
-    axes = _plane_axes(plane.normal)
-    # a kept plane keeps the per-pixel projection factors of its grid too (from its first
-    # reuse on: a frame that fits its plane computes them as ever)
-    terms = table.grid_terms(zs.shape, stride, intrinsics, axes) if table is not None \
-        and plane is table.plane and table.last.get("plane") == "kept" else None
-    x, y, h, idx = _project_grid(zs, vs if ms is None else vs & ms, stride, intrinsics,
-                                 plane, axes, terms)
+    kept = table is not None and plane is table.plane and table.last.get("plane") == "kept"
+    # a kept plane keeps its axes and the per-pixel projection factors of its grid too (from
+    # its first reuse on: a frame that fits its plane computes them as ever)
+    axes = table.axes() if kept else _plane_axes(plane.normal)
+    terms = table.grid_terms(zs.shape, stride, intrinsics, axes) if kept else None
+    if ms is not None:
+        vs &= ms
+    x, y, h, idx = _project_grid(zs, vs, stride, intrinsics, plane, axes, terms)
     # the footprint: points on or above the plane (the floor beyond a table is left out)
+    boxes = []  # rectangles on the table (plane frame, m) the points must lie in
     if workspace is not None and workspace.box_m is not None:
-        x0, y0, x1, y1 = workspace.box_m
+        boxes.append(workspace.box_m)
+    if workspace is not None and workspace.reach_m is not None:
+        xc, yc = _centre_on_plane(intrinsics, d.shape, plane, axes)
+        r = float(workspace.reach_m)
+        boxes.append((xc - r, yc - r, xc + r, yc + r))
+    for x0, y0, x1, y1 in boxes:
         inbox = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
         x, y, h, idx = x[inbox], y[inbox], h[inbox], idx[inbox]
     if len(h) < 100:
@@ -615,43 +735,83 @@ def topdown_view(depth: np.ndarray, intrinsics: CameraIntrinsics,
     height = int(np.ceil((hi[1] - lo[1]) / resolution)) + 2 * margin + 1
     view = TopDownView(intrinsics, plane, float(resolution), axes, origin, (height, width))
 
-    x -= origin[0]  # in place: u = rint((x − origin) / resolution), as ever
-    x /= resolution
-    y -= origin[1]
-    y /= resolution
-    u = np.rint(x, out=x).astype(np.int64)
-    v = np.rint(y, out=y).astype(np.int64)
-    inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
-    if inside.all():
-        hk, cell = np.clip(h, *HEIGHT_RANGE), v * width + u
-    else:
-        hk = np.clip(h[inside], *HEIGHT_RANGE)
-        cell = v[inside] * width + u[inside]
+    cell = _map_cells(x, y, origin, resolution, width, height)
     # the highest point per cell wins (what a camera straight above sees); float32 rounding
-    # is monotonic, so the float32 maximum is the rounded float64 maximum
-    hmap = np.full(height * width, -np.inf, np.float32)
-    np.maximum.at(hmap, cell, hk.astype(np.float32))
-    observed = hmap > -np.inf
-    src = None if observed.all() else _nearest_source(observed.reshape(height, width))
-    view.height = (hmap if src is None else hmap[src]).reshape(height, width)
+    # is monotonic, so the float32 maximum is the rounded float64 maximum, and clipping in
+    # float32 (bounds rounded the same way) clips the rounded height.  Points outside the
+    # map go to one extra cell past its end.
+    hk = SCRATCH.get("splat_h32", h.shape, np.float32)
+    np.copyto(hk, h, casting="same_kind")
+    np.clip(hk, *HEIGHT_RANGE, out=hk)
+    size = height * width
+    hmap = SCRATCH.get("splat_height", (size + 1,), np.float32)
+    hmap.fill(-np.inf)
+    np.maximum.at(hmap, cell, hk)
+    observed = hmap[:size] > -np.inf
+    obs2 = observed.reshape(height, width)
+    src = None if observed.all() else _nearest_flat(obs2)
+    view.height = hmap[:size].reshape(height, width).copy() if src is None \
+        else np.take(hmap, src)
     if ground == "local":
         view.ground = _local_ground_fast(view.height, resolution)
-        view.height = (view.height - view.ground).astype(np.float32)
+        np.subtract(view.height, view.ground, out=view.height)
     if rgb is not None:
         # the colour of the winning point; equal heights: the last point, as a stable sort
-        top = np.full(height * width, -np.inf)
-        np.maximum.at(top, cell, hk)
-        win = np.flatnonzero(hk == top[cell])
-        pick = np.full(height * width, -1, np.int64)
+        hk64 = np.clip(h, *HEIGHT_RANGE)
+        top = np.full(size + 1, -np.inf)
+        np.maximum.at(top, cell, hk64)
+        win = np.flatnonzero(hk64 == top[cell])
+        pick = np.full(size + 1, -1, np.int64)
         np.maximum.at(pick, cell[win], win)
         seen = np.flatnonzero(observed)
-        r, c = np.divmod(idx[inside][pick[seen]], zs.shape[1])
-        cmap = np.zeros((height * width, 3), np.uint8)
+        r, c = np.divmod(idx[pick[seen]], zs.shape[1])
+        cmap = np.zeros((size, 3), np.uint8)
         cmap[seen] = rgb[r * stride, c * stride]
-        view.rgb = (cmap if src is None else cmap[src]).reshape(height, width, 3)
-    observed = observed.reshape(height, width)
-    view.observed = observed
+        view.rgb = cmap.reshape(height, width, 3) if src is None \
+            else cmap[src.reshape(-1)].reshape(height, width, 3)
+    view.observed = obs2
     # allowed = near observed pixels (the camera saw there): dilate by the sampling gap
-    gap = max(2, int(np.ceil(stride * footprint / resolution)) + 1)
-    view.allowed = _allowed_mask(observed, gap)
+    view.allowed = _allowed_mask(obs2, gap)
     return view
+
+
+def _centre_on_plane(k: CameraIntrinsics, shape: tuple[int, int], plane: SupportPlane,
+                     axes: np.ndarray) -> tuple[float, float]:
+    """Plane coordinates (m) of the point where the ray through the image centre meets the
+    flat part of ``plane`` (:attr:`Workspace.reach_m`'s centre)."""
+    ray = np.array([((shape[1] - 1) / 2 - k.cx) / k.fx, ((shape[0] - 1) / 2 - k.cy) / k.fy, 1.0])
+    denom = float(ray @ plane.normal)
+    t = -plane.offset / denom if denom else -1.0
+    if not t > 0:
+        raise ValueError("workspace reach_m: the ray through the image centre does not meet "
+                         "the table (the camera looks past it); give box_m instead")
+    p = t * ray
+    return float(p @ axes[0]), float(p @ axes[1])
+
+
+def _map_cells(x: np.ndarray, y: np.ndarray, origin: np.ndarray, resolution: float,
+               width: int, height: int) -> np.ndarray:
+    """Flat map cells (int64, a work array) of the points at plane (x, y) (work arrays,
+    overwritten); a point outside the map gets the cell ``width · height`` (one past the
+    end).  u = rint((x − origin) / resolution) as ever; the cell v·width + u is formed in
+    float64 (whole numbers far below 2⁵³: exact) and converted once."""
+    with np.errstate(invalid="ignore"):
+        x -= origin[0]
+        x /= resolution
+        np.rint(x, out=x)
+        y -= origin[1]
+        y /= resolution
+        np.rint(y, out=y)
+        n = len(x)
+        out = SCRATCH.get("cells_out", (n,), bool)
+        tmp = SCRATCH.get("cells_tmp", (n,), bool)
+        np.less(x, 0, out=out)
+        out |= np.greater_equal(x, width, out=tmp)
+        out |= np.less(y, 0, out=tmp)
+        out |= np.greater_equal(y, height, out=tmp)
+        y *= width
+        y += x
+        np.copyto(y, float(width * height), where=out)
+        cell = SCRATCH.get("cells", (n,), np.int64)
+        np.copyto(cell, y, casting="unsafe")
+    return cell

@@ -25,7 +25,7 @@ def test_weights_default_and_backend_choices():
         assert "model" in opts, name
         if name in BACKEND_COMMANDS:
             assert opts["backend"].default == "torch", name
-            assert set(opts["backend"].choices) == {"torch", "onnxruntime"}, name
+            assert set(opts["backend"].choices) == {"torch", "onnxruntime", "auto"}, name
 
 
 @pytest.mark.parametrize("argv", [

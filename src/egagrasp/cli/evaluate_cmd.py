@@ -35,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "headline accuracy)")
     p.add_argument("--angle-threshold", type=_angle, default=30.0, metavar="DEG",
                    help="and an angle within DEG of that label's (default 30)")
+    p.add_argument("--reach", type=float, default=None, metavar="M",
+                   help="camera-aware models: search only the square of ±M metres of table "
+                   "around the point under the image centre (default: the whole frame)")
     p.add_argument("--batch-size", type=int, default=1)
     p.add_argument("--device", default="cpu")
     p.add_argument("--cache-dir", default=None, help="decoded-sample cache folder")
@@ -121,12 +124,17 @@ def run(args) -> int:
         cfg = TrainConfig(dataset=args.dataset, root=args.root, split=args.split,
                           folds=args.folds, fold=args.fold, seed=args.seed, val_fraction=0.0)
         _, _, indices = split_indices(cfg, dataset)
+    workspace = None
+    if args.reach is not None:
+        from egagrasp.topdown import Workspace
+
+        workspace = Workspace(reach_m=args.reach)
     result = evaluate(model, dataset, indices, preprocessing=prep, top_k=args.top_k,
                       batch_size=args.batch_size, device=args.device,
                       progress=not args.json and sys.stderr.isatty(),
                       jacquard_output=args.jacquard_output,
                       iou_threshold=args.iou_threshold[0], iou_sweep=args.iou_threshold[1:],
-                      angle_threshold_deg=args.angle_threshold)
+                      angle_threshold_deg=args.angle_threshold, workspace=workspace)
     if args.save:
         save_result(result, args.save)
     from egagrasp.grasp.metric import FEW_IMAGES, accuracy_text, wilson_interval

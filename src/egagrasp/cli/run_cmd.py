@@ -138,6 +138,7 @@ def _confirm(args: Any, limits: Any) -> None:
 
 
 def run(args: Any) -> int:
+    from egagrasp.cli.weights_options import chosen_backend
     from egagrasp.hardware.calibration import load_calibration
     from egagrasp.hardware.replay import read_workspace_mask
     from egagrasp.hardware.robot import SafetyLimits
@@ -204,7 +205,8 @@ def run(args: Any) -> int:
         run_dir = Path(args.run_dir or Path("runs") / _dt.datetime.now().strftime(
             "%Y%m%d-%H%M%S"))
         info = {"command": "egagrasp run", "camera": args.camera, "robot": args.robot,
-                "weights": str(args.weights), "model": args.model, "backend": args.backend,
+                "weights": str(args.weights), "model": args.model,
+                "backend": chosen_backend(args.backend, predictor),
                 "calibration_file": args.calibration, "cell_file": args.cell,
                 "workspace_mask": mask is not None}
         loop = GraspLoop(camera, planner, robot, run_dir, calibration,

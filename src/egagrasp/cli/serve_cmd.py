@@ -59,6 +59,7 @@ def is_loopback(host: str) -> bool:
 
 def build_app(args: Any) -> Any:
     from egagrasp.cli.run_cmd import load_predictor
+    from egagrasp.cli.weights_options import chosen_backend
     from egagrasp.hardware.calibration import load_calibration
     from egagrasp.pipeline.service import ServiceLimits, create_app
 
@@ -79,7 +80,8 @@ def build_app(args: Any) -> Any:
     limits = ServiceLimits(max_body_bytes=int(args.max_body_mb * (1 << 20)),
                            max_pending=args.max_pending, max_queued=args.max_queued)
     return create_app(predictor, T, top_k=args.top_k, limits=limits, approach=args.approach,
-                      info={"weights": str(args.weights), "backend": args.backend},
+                      info={"weights": str(args.weights),
+                            "backend": chosen_backend(args.backend, predictor)},
                       reuse_plane=not args.refit_table)
 
 

@@ -5,7 +5,8 @@
     --model NAME         architecture of a plain state dict (grconvnet, ggcnn, ggcnn2, ...)
     --model-option K=V   constructor option of that architecture (repeatable), for what the
                          tensors do not already tell: e.g. upsample=transpose, dropout=false
-    --backend B          torch | onnxruntime (commands that offer a runtime)
+    --backend B          torch | onnxruntime | auto (commands that offer a runtime; auto
+                         times both once at start and keeps the faster)
 
 ``add_weights_arguments(parser)`` adds them; ``open_weights(args)`` opens the model through
 :func:`egagrasp.models.open_model`, which infers the input channels, GR-ConvNet width and
@@ -59,7 +60,18 @@ def add_weights_arguments(p: Any, backend: bool = True) -> None:
     if backend:
         p.add_argument("--backend", choices=BACKENDS, default="torch",
                        help="inference runtime (default torch; onnxruntime exports a "
-                       "checkpoint once into ~/.cache/egagrasp or $EGAGRASP_CACHE)")
+                       "checkpoint once into ~/.cache/egagrasp or $EGAGRASP_CACHE; auto "
+                       "times both once at start on a typical input and keeps the faster)")
+
+
+def chosen_backend(requested: str, predictor: Any) -> str:
+    """What ``--backend`` ran: as asked, or for ``auto`` the runtime it chose
+    (``auto: onnxruntime``)."""
+    if requested != "auto":
+        return requested
+    from egagrasp.cli.predict_cmd import backend_name
+
+    return f"auto: {backend_name(predictor)}"
 
 
 def model_options(args: argparse.Namespace) -> dict[str, Any]:

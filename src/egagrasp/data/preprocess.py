@@ -309,10 +309,13 @@ def stack_channels(depth: np.ndarray | None, rgb: np.ndarray | None,
 
 
 def check_inputs(rgb: np.ndarray | None, depth: np.ndarray | None,
-                 prep: Preprocessing) -> tuple[np.ndarray | None, np.ndarray | None]:
+                 prep: Preprocessing, holes_to_nan: bool = True
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """Validate (and convert) raw inputs; returns (rgb uint8 H×W×3 | None, depth float32 | None).
 
-    Depth holes (0, negative, non-finite) become NaN.  Errors say what to pass instead.
+    Depth holes (0, negative, non-finite) become NaN (``holes_to_nan``; a top-down view
+    reads them as holes itself, so its path skips the full-frame rewrite).  Errors say what
+    to pass instead.
     """
     if needs_depth(prep) and depth is None:
         raise ValueError(f"this model's input ({prep.channels!r}) needs depth, got depth=None")
@@ -334,12 +337,23 @@ def check_inputs(rgb: np.ndarray | None, depth: np.ndarray | None,
             raise ValueError(f"depth must be float metres, got {depth.dtype} "
                              "(integer depth is usually millimetres: pass depth / 1000)")
         depth = np.asarray(depth, dtype=np.float32)
+        if not holes_to_nan:
+            # the largest reading, NaN ignored (one pass, no mask): > 0 = some valid pixel
+            if depth.size == 0 or not np.fmax.reduce(depth, axis=None) > 0:
+                raise ValueError(f"depth {depth.shape} has no valid pixel (all NaN/0)")
+            return _checked_pair(rgb, depth)
         with np.errstate(invalid="ignore"):
             valid = depth > 0
         if not valid.any():
             raise ValueError(f"depth {depth.shape} has no valid pixel (all NaN/0)")
         if not valid.all():
             depth = np.where(valid, depth, np.float32(np.nan))
+    return _checked_pair(rgb, depth)
+
+
+def _checked_pair(rgb: np.ndarray | None, depth: np.ndarray | None
+                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(rgb, depth) once their pixels are known to be the same."""
     if rgb is not None and depth is not None and rgb.shape[:2] != depth.shape:
         raise ValueError(f"rgb shape {rgb.shape[:2]} and depth shape {depth.shape} differ: "
                          "register/resize them to the same pixels first")
@@ -413,6 +427,8 @@ class NetworkInput:
         if self.view is not None:
             h, w = self.shape
             pad = ((0, -(-h // STRIDE) * STRIDE - h), (0, -(-w // STRIDE) * STRIDE - w))
+            if self.prep.channels == "d" and self.prep.depth_norm == "height":
+                return _height_input(depth, pad)
             depth = np.pad(depth, pad, mode="edge")
             if needs_rgb(self.prep):
                 if rgb is None:
@@ -427,6 +443,22 @@ class NetworkInput:
         if self.view is not None:
             return self.view.grasps_to_source(grasps)
         return self.window.to_source(grasps)
+
+
+def _height_input(height: np.ndarray, pad: tuple[tuple[int, int], tuple[int, int]]
+                  ) -> np.ndarray:
+    """A depth-only top-down input in one array: :func:`normalise_depth` (``height``) of
+    the view written straight into the padded 1×H×W result, then the edge rows and columns
+    replicated (element-wise, so the same values as padding first)."""
+    h, w = height.shape
+    out = np.empty((1, h + pad[0][1], w + pad[1][1]), np.float32)
+    core = out[0, :h, :w]
+    np.clip(height, -0.05, 0.35, out=core)
+    core *= np.float32(10.0)
+    np.nan_to_num(core, copy=False, nan=0.0)
+    out[0, :h, w:] = core[:, w - 1:w]
+    out[0, h:] = out[0, h - 1:h]
+    return out
 
 
 def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preprocessing,
@@ -462,7 +494,7 @@ def make_input(rgb: np.ndarray | None, depth: np.ndarray | None, prep: Preproces
         ValueError: what :func:`check_inputs` refuses, no intrinsics for a top-down model, or
             a frame :func:`~egagrasp.topdown.topdown_view` cannot build a view of.
     """
-    rgb, depth = check_inputs(rgb, depth, prep)
+    rgb, depth = check_inputs(rgb, depth, prep, holes_to_nan=prep.view != "topdown")
     if prep.view == "topdown":
         return _view_input(rgb, depth, prep, camera, workspace, depth_is_range, table)
     if window is None:

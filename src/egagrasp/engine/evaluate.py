@@ -79,6 +79,7 @@ def evaluate(
     jacquard_output: str | Path | None = None,
     protocol: str = "auto",
     iou_sweep: Sequence[float] = (),
+    workspace: Any = None,
 ) -> EvalResult:
     """Score ``model`` on ``dataset[indices]`` with the rectangle metric (top-``top_k`` peaks).
 
@@ -103,6 +104,9 @@ def evaluate(
     kept), counted in ``EvalResult.by_iou``; each item records ``iou``, the best IoU of its
     grasps with a label within the angle limit (0 when none is), from which any threshold's
     count follows: correct at ``t`` ⇔ ``iou > t``.
+
+    ``workspace``: a :class:`~egagrasp.topdown.Workspace` every frame is searched in (the
+    ``frame`` protocol of a camera-aware model only), e.g. ``Workspace(reach_m=0.4)``.
     """
     from torch.utils.data import DataLoader, Subset
 
@@ -116,10 +120,15 @@ def evaluate(
     if protocol not in ("auto", "crop", "frame"):
         raise ValueError(f"protocol must be 'auto', 'crop' or 'frame', got {protocol!r}")
     check_thresholds((iou_threshold, *iou_sweep), angle_threshold_deg)
-    if protocol == "frame" or (protocol == "auto" and prep.view == "topdown" and optimize):
+    frames = protocol == "frame" or (protocol == "auto" and prep.view == "topdown" and optimize)
+    if workspace is not None and not (frames and prep.view == "topdown"):
+        raise ValueError("a workspace restricts the whole-frame search of a camera-aware "
+                         "(topdown) model: use protocol 'frame' with such a model")
+    if frames:
         return _with_sweep(_evaluate_frames(
             model, dataset, idx, prep, top_k, device, progress, optimize, postprocess,
-            iou_threshold, angle_threshold_deg, jacquard_output), iou_threshold, iou_sweep)
+            iou_threshold, angle_threshold_deg, jacquard_output, workspace),
+            iou_threshold, iou_sweep)
     net = model
     if optimize:
         from egagrasp.models import optimize_for_inference
@@ -198,7 +207,8 @@ def evaluate(
 
 
 def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimize, postprocess,
-                     iou_threshold, angle_threshold_deg, jacquard_output) -> EvalResult:
+                     iou_threshold, angle_threshold_deg, jacquard_output, workspace=None
+                     ) -> EvalResult:
     """The ``frame`` protocol of :func:`evaluate` (one whole frame at a time)."""
     from egagrasp.engine.predict import Predictor
 
@@ -235,7 +245,8 @@ def _evaluate_frames(model, dataset, idx, prep, top_k, device, progress, optimiz
                 bar.update(1)
             continue
         p = predictor.predict(raw.rgb, raw.depth, top_k=top_k, camera=camera,
-                              depth_is_range=bool(getattr(dataset, "depth_is_range", False)))
+                              depth_is_range=bool(getattr(dataset, "depth_is_range", False)),
+                              workspace=workspace)
         t_pre += p.ms_preprocess
         t_net += p.ms_network
         t_post += p.ms_postprocess

@@ -69,7 +69,8 @@ class OnnxGraspModel:
     #: the runtime, as commands report it (``--backend`` choices)
     name = "onnxruntime"
 
-    def __init__(self, path: str | os.PathLike, threads: int | None = None):
+    def __init__(self, path: str | os.PathLike, threads: int | None = None,
+                 spinning: bool = False):
         ort = require("onnxruntime", "onnx")
         path = Path(path)
         if not path.is_file():
@@ -77,6 +78,12 @@ class OnnxGraspModel:
         opts = ort.SessionOptions()
         if threads:
             opts.intra_op_num_threads = threads
+        if not spinning:
+            # idle worker threads sleep instead of spinning after each run: a spinning pool
+            # takes the cores from the view of the next frame and, on a busy machine, from
+            # its own run (issue 26: ggcnn2-dr's 1280×720 predict 97–118 ms spinning, 59–65
+            # without, the same network alone ~28 ms either way on an idle machine)
+            opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(str(path), opts,
                                                 providers=["CPUExecutionProvider"])

@@ -16,7 +16,9 @@
   or a plain state dict, into a checkpoint;
 * an ``.onnx`` file, or any of the above with ``backend="onnxruntime"`` → an
   :class:`~egagrasp.models.export.OnnxGraspModel` (a checkpoint is exported once into the
-  cache folder).
+  cache folder);
+* ``backend="auto"``: both of the above, timed once on a typical input as the predictor runs
+  them, and the faster kept (:func:`choose_backend`).
 
 Importing this module loads no torch (the CLI's ``--weights`` defaults come from here): what
 reads files is imported inside the functions.
@@ -43,7 +45,12 @@ PACKAGED: dict[str, str] = {"ggcnn2-dr": "ggcnn2_dr.pt", "eganet-s-dr": "eganet_
 #: domain-randomised simulator, the candidate that transferred best (docs/model-card.md);
 #: eganet-s-dr is the EGA-Net trained the same way, eganet-s-sim the first (crop) model
 DEFAULT_WEIGHTS = "ggcnn2-dr"
-BACKENDS = ("torch", "onnxruntime")
+BACKENDS = ("torch", "onnxruntime", "auto")
+#: ``backend="auto"`` times a camera-aware model on a view of this size (H, W: the 1280×720
+#: RealSense frame's, padded); a crop model on its input size
+AUTO_VIEW = (256, 416)
+#: … this many interleaved runs of each backend after two warm-up runs (the median counts)
+AUTO_REPEATS = 5
 #: the views the packaged camera-aware models were trained on: the simulator's domain
 #: randomisation drew camera tilts of 0–60° from straight down (docs/model-card.md).  A
 #: frame tilted beyond that is outside what they have seen (measured at 75°: the default
@@ -192,7 +199,9 @@ def convert(src: str | os.PathLike, out: str | os.PathLike, model: str | None = 
 def open_model(spec: str | os.PathLike = DEFAULT_WEIGHTS, model: str | None = None,
                backend: str = "torch", log: Callable[[str], None] | None = _stderr,
                **options: Any):
-    """Load ``spec`` for inference with ``backend`` (``torch`` or ``onnxruntime``).
+    """Load ``spec`` for inference with ``backend`` (``torch``, ``onnxruntime`` or ``auto``:
+    the faster of the two, timed once now, :func:`choose_backend`; torch where ONNX Runtime
+    is not installed).
 
     ``model`` names the architecture of a plain state dict; ``options`` are constructor
     options (``channels=16``, ``upsample="transpose"``, ``in_channels=1``) for one, where the
@@ -212,10 +221,85 @@ def open_model(spec: str | os.PathLike = DEFAULT_WEIGHTS, model: str | None = No
         log(note)
     if backend == "torch":
         return net
+    if backend == "auto":
+        try:
+            import onnx  # noqa: F401  (the export needs it)
+            import onnxruntime  # noqa: F401
+        except ImportError:  # the onnx extra is not installed: torch is the only choice
+            net.backend_choice = {"backend": "torch", "why": "onnxruntime not installed"}
+            return net
     from .export import OnnxGraspModel, export_onnx
 
     onnx_path = _onnx_cache(path, getattr(net, "model_config", None)
                             if note else None)
     if not onnx_path.is_file():
         export_onnx(net, onnx_path)
-    return OnnxGraspModel(onnx_path)
+    if backend == "onnxruntime":
+        return OnnxGraspModel(onnx_path)
+    runtimes = {"onnxruntime": OnnxGraspModel(onnx_path)}
+    if (os.cpu_count() or 1) > 1:  # one thread: on a busy machine it can beat all cores
+        runtimes["onnxruntime, 1 thread"] = OnnxGraspModel(onnx_path, threads=1)
+    return choose_backend(net, runtimes, log)
+
+
+def time_backends(runs: dict[str, Callable[[Any], Any]], x: Any,
+                  repeats: int = AUTO_REPEATS) -> dict[str, float]:
+    """Median wall time (ms) of each ``runs[name](x)``: two warm-up runs each, then
+    ``repeats`` rounds, the order reversed every other round (so a slower spell of the
+    machine falls on all of them)."""
+    import statistics
+    import time
+
+    for run in runs.values():
+        run(x)
+        run(x)
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    names = list(runs)
+    for i in range(max(1, int(repeats))):
+        for name in names if i % 2 == 0 else names[::-1]:
+            t0 = time.perf_counter()
+            runs[name](x)
+            times[name].append(1000 * (time.perf_counter() - t0))
+    return {name: statistics.median(t) for name, t in times.items()}
+
+
+def choose_backend(net: nn.Module, runtimes: dict[str, Any],
+                   log: Callable[[str], None] | None = _stderr) -> Any:
+    """``backend="auto"``: the fastest of the torch model ``net`` (run as the predictor runs
+    it: :func:`~egagrasp.models.optimize_for_inference`, inference mode, torch's threads)
+    and its ONNX Runtime sessions ``runtimes`` (name → session: all cores, one thread),
+    timed once (:func:`time_backends`) on a zero input of the model's channels and
+    :data:`AUTO_VIEW` (camera-aware models) or its input size (crop models).  The winner
+    carries ``backend_choice`` (its name and every timing) and the choice is said in one
+    line to ``log``.  All compute the same float32 network (the maps agree to ~1e-5), so the
+    choice changes the time, not the grasps.  On an idle 2-core machine the runtimes are
+    close; on a busy one torch's two threads wait on each other (measured: 124 ms against
+    30–36 ms for ONNX Runtime on the 1280×720 frame's view) — the choice is the machine's
+    state at start."""
+    import numpy as np
+    import torch
+
+    from .optimize import optimize_for_inference
+
+    prep = getattr(net, "preprocessing", None)
+    channels = int(net.model_config["in_channels"])
+    size = AUTO_VIEW if prep is not None and prep.view == "topdown" else \
+        (int(getattr(prep, "input_size", 224)),) * 2
+    x = np.zeros((1, channels, *size), np.float32)
+    fast = optimize_for_inference(net)
+
+    def run_torch(a: np.ndarray) -> Any:
+        with torch.inference_mode():
+            return [o.numpy() for o in fast(torch.from_numpy(a))]
+
+    times = time_backends({"torch": run_torch, **runtimes}, x)
+    pick = min(times, key=times.get)
+    chosen = net if pick == "torch" else runtimes[pick]
+    chosen.backend_choice = {"backend": "torch" if pick == "torch" else "onnxruntime",
+                             "choice": pick, "input": list(x.shape),
+                             "ms": {k: round(v, 2) for k, v in times.items()}}
+    if log is not None:
+        timed = ", ".join(f"{v:.1f} ms {k}" for k, v in times.items())
+        log(f"backend auto: {pick} ({timed} on a {'×'.join(map(str, x.shape))} input, "
+            "timed now)")
+    return chosen
