@@ -54,6 +54,9 @@ def test_the_closed_loop_follows_a_pushed_object_and_the_open_loop_does_not():
     s = summarize(closed)
     assert s["ms_redetect"] == pytest.approx(np.mean([r["loop"]["ms_redetect"]
                                                       for r in closed]))
+    # the planner alone is a part of each re-detection (the render is the rest)
+    assert s["ms_replan"] == pytest.approx(np.mean([r["loop"]["ms_plan"] for r in closed]))
+    assert all(0 < r["loop"]["ms_plan"] < r["loop"]["ms_redetect"] for r in closed)
     assert s["successes"] >= summarize(opened)["successes"]
 
 

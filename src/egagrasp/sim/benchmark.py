@@ -245,6 +245,11 @@ def _moved_summary(rows: list[dict]) -> dict:
         out["redetect_hz"] = 1000.0 / out["ms_redetect"]
         out["loop_switches"] = float(np.mean([r["loop"]["switches"] for r in rows
                                               if r.get("loop")]))
+        mp = [r["loop"]["ms_plan"] for r in rows
+              if r.get("loop") and r["loop"].get("ms_plan") is not None]
+        if mp:  # the planner alone: a real camera delivers its frames without a render
+            out["ms_replan"] = float(np.mean(mp))
+            out["replan_hz"] = 1000.0 / out["ms_replan"]
     return out
 
 
@@ -262,7 +267,9 @@ def format_summary(s: dict) -> str:
     if s.get("push_moved_m") is not None:
         lines.append(f"pushed objects moved {100 * s['push_moved_m']:.1f} cm on average")
     if s.get("ms_redetect") is not None:
-        lines.append(f"closed loop: {s['ms_redetect']:.1f} ms per re-detection "
-                     f"({s['redetect_hz']:.1f} Hz reachable), {s['loop_switches']:.1f} "
-                     "updates of the grasp per trial")
+        lines.append(f"closed loop: {s['ms_redetect']:.1f} ms per re-detection with the "
+                     f"render ({s['redetect_hz']:.1f} Hz reachable)"
+                     + (f", {s['ms_replan']:.1f} ms of it the planner ({s['replan_hz']:.1f} "
+                        "Hz with a camera that delivers frames)" if "ms_replan" in s else "")
+                     + f", {s['loop_switches']:.1f} updates of the grasp per trial")
     return "\n".join(lines)

@@ -79,14 +79,19 @@ class Followed:
     pose: Any
     frames: int = 0
     switches: int = 0
+    #: per frame: the simulated camera's render + the planner (what the simulator pays)
     ms_redetect: list[float] = field(default_factory=list)
+    #: per frame: the planner alone (view, network, grasps, poses) — what a robot's loop pays
+    #: on top of a camera that delivers frames by itself
+    ms_plan: list[float] = field(default_factory=list)
     shift_m: float = 0.0
 
     def info(self) -> dict[str, Any]:
-        ms = self.ms_redetect
+        ms, mp = self.ms_redetect, self.ms_plan
         return {"frames": self.frames, "switches": self.switches, "shift_m": self.shift_m,
                 "ms_redetect": float(np.mean(ms)) if ms else None,
-                "hz": 1000.0 / float(np.mean(ms)) if ms else None}
+                "hz": 1000.0 / float(np.mean(ms)) if ms else None,
+                "ms_plan": float(np.mean(mp)) if mp else None}
 
 
 def _transit_poses(pose: Any, steps: int, pregrasp: float) -> list[np.ndarray]:
@@ -127,9 +132,12 @@ def follow(world: World, gripper: Any, camera: Any, planner: Any, materials: dic
         frame = camera.capture(world, materials, rng)
         seen = frame.perfect_depth if depth == "perfect" else frame.depth
         seen = np.where(frame.seg == gripper.body, np.nan, seen).astype(np.float32)
+        t1 = time.perf_counter()
         plan = planner.plan(dataclasses.replace(frame, depth=seen), frame.T_world_camera,
                             approach=approach)
-        out.ms_redetect.append(1000 * (time.perf_counter() - t0))
+        t2 = time.perf_counter()
+        out.ms_redetect.append(1000 * (t2 - t0))
+        out.ms_plan.append(1000 * (t2 - t1))
         out.frames += 1
         here = np.asarray(out.pose.p_base, dtype=np.float64)
         near = [g for g in plan.grasps if g.pose is not None]
