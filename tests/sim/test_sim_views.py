@@ -163,3 +163,20 @@ def test_cli_views_and_the_bench_compare_the_same_scenes(tmp_path, capsys):
     assert rows["views"]["grasps"] == rows["today"]["grasps"]
     assert rows["views"]["labels"] >= rows["today"]["labels"]
     assert "2 views per scene" in md
+
+
+def test_dataset_stats_script_counts_what_the_files_hold(runs):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, three, _, s3 = runs
+    script = Path(__file__).resolve().parents[2] / "scripts" / "dataset_stats.py"
+    out = json.loads(subprocess.run([sys.executable, str(script), str(three)], check=True,
+                                    capture_output=True, text=True).stdout)
+    labels = list(three.rglob("*_grasps.txt"))
+    assert out["total"]["labelled_images"] == len(labels) == s3.labelled
+    assert out["total"]["labels"] == sum(len(read_jacquard_grasps(p)[0]) for p in labels)
+    assert out["total"]["grasps"] == s3.grasps and out["total"]["scenes"] == 2
+    assert out["instances"] == len({p.parent.name for p in labels})  # isolated: folder = object
+    assert sum(out["cameras"].values()) == len(labels)
