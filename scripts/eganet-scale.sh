@@ -83,23 +83,27 @@ train() {  # config name, [training images]; the epochs: EPOCHS, or BUDGET sampl
   echo "$(date -Is) done train $name ${images:-all}" >> "$WORK/logs/steps.log"
 }
 evaluate() {  # run folder name: the choice's figures (simulated only) + the real samples
-  local run="$WORK/runs/$1" out="$WORK/runs/$1.eval.jsonl" w
+  local run="$WORK/runs/$1" out="$WORK/runs/$1.eval.jsonl" w r
   w="$run/best.pt"; [ -f "$w" ] || w="$run/last.pt"
   [ -f "$out" ] && return 0
+  if [ ! -f "$w" ]; then echo "eval $1: no $run/best.pt nor last.pt (did it train?)" >&2; return 1; fi
   echo "$(date -Is) start eval $1" >> "$WORK/logs/steps.log"
+  rm -f "$out.tmp"
   for part in iso clutter; do  # held-out scenes of train objects, never trained on
-    echo "{\"run\": \"$1\", \"what\": \"val-$part\", \"result\": $(OMP_NUM_THREADS=2 \
-      egagrasp evaluate --dataset folder --root "$WORK/data/val/$part" --depth stereo \
-      --split all --weights "$w" --json)}" >> "$out.tmp"
+    r=$(OMP_NUM_THREADS=2 egagrasp evaluate --dataset folder --root "$WORK/data/val/$part" \
+        --depth stereo --split all --weights "$w" --json)
+    echo "{\"run\": \"$1\", \"what\": \"val-$part\", \"result\": $r}" >> "$out.tmp"
   done
   for layout in isolated clutter; do  # test objects, seed 4242: chosen once, never tuned on
-    echo "{\"run\": \"$1\", \"what\": \"sim-$layout\", \"result\": $(OMP_NUM_THREADS=2 \
-      egagrasp sim benchmark --weights "$w" --layout "$layout" --objects test \
-      --materials opaque,opaque,transparent,specular --kinds all --trials "${TRIALS:-50}" \
-      --seed 4242 --no-progress --json)}" >> "$out.tmp"
+    r=$(OMP_NUM_THREADS=2 egagrasp sim benchmark --weights "$w" --layout "$layout" \
+        --objects test --materials opaque,opaque,transparent,specular --kinds all \
+        --trials "${TRIALS:-50}" --seed 4242 --no-progress --json)
+    echo "{\"run\": \"$1\", \"what\": \"sim-$layout\", \"result\": $r}" >> "$out.tmp"
   done
+  # the shared real samples: reported for every candidate, never used to choose
   OMP_NUM_THREADS=2 python scripts/measure_real.py "$w" --json "$run.real.json" \
-    > "$run.real.log" 2>&1 || true  # reported for every candidate, never used to choose
+    --samples "${EGAGRASP_SAMPLES:-$PWD/../shared/data}" > "$run.real.log" 2>&1 \
+    || echo "eval $1: the real samples failed, see $run.real.log" >&2
   mv "$out.tmp" "$out"
   echo "$(date -Is) done eval $1" >> "$WORK/logs/steps.log"
 }

@@ -84,3 +84,18 @@ def test_folder_missing_and_not_found(tmp_path, write_folder_item):
     assert ds.item_ids == ["a/0_a"] and ds.skipped["image_missing_rgb"] == 1
     d = FolderDataset(tmp_path / "sim", Preprocessing(channels="d"), cache_dir=tmp_path / "c")
     assert len(d) == 2 and d[1]["x"].shape == (1, 224, 224)
+
+
+def test_folder_dataset_follows_linked_folders_once(tmp_path, write_folder_item):
+    """A dataset put together from linked folders (ROOT/a → elsewhere) reads them as one; a
+    link back up the tree is not followed round."""
+    g = np.array([[100.0, 120.0, 0.2, 40.0, 15.0]])
+    write_folder_item(tmp_path / "gen1" / "a", "0_a", g)
+    write_folder_item(tmp_path / "gen2" / "b", "0_b", g)
+    (tmp_path / "set").mkdir()
+    (tmp_path / "set" / "one").symlink_to(tmp_path / "gen1", target_is_directory=True)
+    (tmp_path / "set" / "two").symlink_to(tmp_path / "gen2", target_is_directory=True)
+    (tmp_path / "gen2" / "b" / "loop").symlink_to(tmp_path / "set", target_is_directory=True)
+    ds = FolderDataset(tmp_path / "set", cache_dir=tmp_path / "cache")
+    assert ds.item_ids == ["one/a/0_a", "two/b/0_b"]
+    assert ds.object_ids == ["a", "b"]

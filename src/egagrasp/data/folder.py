@@ -64,7 +64,7 @@ class FolderDataset(ImageGraspDataset):
             raise self._not_found(root)
         # sorted by the path inside its root, so the shards of a manifest list their frames
         # in the order one folder of the same scenes would
-        labels = sorted(((r, label) for r in roots for label in r.rglob(f"*{SUFFIX}")),
+        labels = sorted(((r, label) for r in roots for label in io.find_files(r, SUFFIX)),
                         key=lambda rl: rl[1].relative_to(rl[0]).as_posix())
         if not labels:
             raise self._not_found(root)

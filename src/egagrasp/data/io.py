@@ -71,6 +71,23 @@ class SkippedImageWarning(LabelWarning):
 # ----------------------------------------------------------------------------------- images
 
 
+def find_files(root: str | os.PathLike, suffix: str) -> list[Path]:
+    """Every file under ``root`` whose name ends in ``suffix``, following symbolic links to
+    folders (a dataset put together from linked folders is one dataset; ``Path.rglob`` does
+    not follow them before Python 3.13), each real folder visited once (a link back up the
+    tree is not followed round).  Paths are under ``root`` as linked, unsorted."""
+    out: list[Path] = []
+    seen: set[str] = set()
+    for folder, dirs, files in os.walk(root, followlinks=True):
+        real = os.path.realpath(folder)
+        if real in seen:
+            dirs[:] = []
+            continue
+        seen.add(real)
+        out.extend(Path(folder) / f for f in files if f.endswith(suffix))
+    return out
+
+
 def _why_unreadable(path: Path) -> str:
     """Why a file that a decoder rejected is unusable: missing, empty or damaged."""
     from egagrasp.fileio import missing_or_empty
