@@ -2,7 +2,8 @@
 
     python scripts/measure_real.py WEIGHTS [WEIGHTS ...] [--samples ../shared/data] [--json OUT]
 
-For each model: the rectangle metric (top-1) on the shared Cornell and Jacquard samples through
+For each model: the rectangle metric (top-1) on the shared Cornell (``cornell/`` and the 40 of
+``cornell-dev/``) and Jacquard samples through
 ``egagrasp.engine.evaluate`` (camera-aware models: the whole frame with the dataset's camera
 intrinsics), and on the shared tabletop frame how many of the top-1 and top-5 grasps have
 their centre on an object (``tests/data/samples/tabletop_objects_mask.png``: objects above the
@@ -61,15 +62,22 @@ def main(argv=None) -> int:
         net = models.open_model(w)
         prep = net.preprocessing
         row = {}
-        for kind in ("cornell", "jacquard"):
-            ds = open_dataset(kind, samples / kind, prep=prep, augment=False, cache=False)
+        # cornell-dev: 40 more frames of cornell's objects — reported for every model, never
+        # used to train or choose a zero-shot one (shared/data/README.md)
+        for name, kind in (("cornell", "cornell"), ("jacquard", "jacquard"),
+                           ("cornell-dev", "cornell")):
+            if not (samples / name).is_dir():
+                continue
+            ds = open_dataset(kind, samples / name, prep=prep, augment=False, cache=False)
             r = evaluate(net, ds)
-            row[kind] = {"correct": r.correct, "total": r.total,
+            row[name] = {"correct": r.correct, "total": r.total,
                          "per_image": [bool(i["correct"]) for i in r.items]}
         row["tabletop"] = tabletop(Predictor(net), samples)
         out[w] = row
         t = row["tabletop"]
-        print(f"{w}: cornell {row['cornell']['correct']}/{row['cornell']['total']}, jacquard "
+        dev = row.get("cornell-dev")
+        print(f"{w}: cornell {row['cornell']['correct']}/{row['cornell']['total']}"
+              + (f", cornell-dev {dev['correct']}/{dev['total']}" if dev else "") + ", jacquard "
               f"{row['jacquard']['correct']}/{row['jacquard']['total']}, tabletop top-1 on "
               f"object {t['top1_on_object']}, top-5 {t['top5_on_object']}/{t['n_grasps']}",
               flush=True)
