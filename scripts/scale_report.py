@@ -1,0 +1,128 @@
+"""Issue 22's comparison from ``scripts/eganet-scale.sh``'s eval files: one row per run (the
+simulated figures that choose, the real samples reported beside them), the data-size curve
+as a PNG, and the rows as JSON.
+
+    python scripts/scale_report.py WORK/runs [--png docs/eganet-scale-curve.png]
+                                              [--json docs/eganet-scale-results.json]
+
+A run folder ``NAME-IMAGES[-TAG]`` of ``eval-…`` is one point: model NAME trained on IMAGES
+images; ``packaged-NAME`` rows are the packaged models through the same evaluation.
+The choice score is the mean of the four simulated rates (val isolated and clutter: the
+rectangle metric on held-out scenes of train objects; sim isolated and clutter: grasp success
+on test objects, seed 4242).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+SIM = ("val-iso", "val-clutter", "sim-isolated", "sim-clutter")
+
+
+def _rate(result: dict) -> tuple[int, int]:
+    if "correct" in result:
+        return int(result["correct"]), int(result["total"])
+    return int(result["successes"]), int(result["trials"])
+
+
+def load(runs: Path) -> list[dict]:
+    rows = []
+    for f in sorted(runs.glob("*.eval.jsonl")):
+        name = f.name[: -len(".eval.jsonl")]
+        row: dict = {"run": name}
+        m = re.fullmatch(r"(.+?)-(\d+)(?:-(\w+))?", name)
+        if name.startswith("packaged-"):
+            row.update(model=name[len("packaged-"):], images=None)
+        elif m:
+            row.update(model=m.group(1), images=int(m.group(2)), tag=m.group(3))
+        else:
+            row.update(model=name, images=None)
+        for line in f.read_text().splitlines():
+            d = json.loads(line)
+            row[d["what"]] = _rate(d["result"])
+        real = runs / f"{name}.real.json"
+        if real.is_file():
+            r = next(iter(json.loads(real.read_text()).values()))
+            for k in ("cornell", "cornell-dev", "jacquard"):
+                if k in r:
+                    row[k] = (r[k]["correct"], r[k]["total"])
+            t = r.get("tabletop")
+            if t:
+                row["tabletop"] = (int(t["top1_on_object"]), t["top5_on_object"], t["n_grasps"])
+        if all(k in row for k in SIM):
+            row["score"] = sum(row[k][0] / row[k][1] for k in SIM) / len(SIM)
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    def frac(v):
+        return f"{v[0]}/{v[1]}" if v else "–"
+
+    head = ("| run | images | val isolated | val clutter | sim isolated | sim clutter | "
+            "**score** | Cornell 10 | cornell-dev 40 | Jacquard 5 | tabletop top-1 / top-5 |")
+    out = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in sorted(rows, key=lambda r: (r["model"], r["images"] or 0)):
+        t = r.get("tabletop")
+        score = f"**{100 * r['score']:.1f} %**" if "score" in r else "–"
+        real = " | ".join(frac(r.get(k)) for k in ("cornell", "cornell-dev", "jacquard"))
+        top = f"{'yes' if t[0] else 'no'}, {t[1]}/{t[2]}" if t else "–"
+        out.append(f"| {r['run']} | {r['images'] or '–'} | "
+                   + " | ".join(frac(r.get(k)) for k in SIM) + f" | {score} | {real} | {top} |")
+    return "\n".join(out)
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    models = sorted({r["model"] for r in rows if r["images"] and "score" in r})
+    for model in models:
+        pts = sorted((r["images"], r) for r in rows if r["model"] == model and r["images"]
+                     and "score" in r)
+        xs = [p[0] for p in pts]
+        axes[0].plot(xs, [100 * p[1]["score"] for p in pts], "o-", label=model)
+        axes[1].plot(xs, [100 * p[1]["val-iso"][0] / p[1]["val-iso"][1] for p in pts], "o-",
+                     label=model)
+    for r in rows:
+        if r["images"] is None and "score" in r:
+            axes[0].axhline(100 * r["score"], ls=":", lw=1, color="grey")
+            axes[0].text(700, 100 * r["score"] + 0.5, r["run"], fontsize=7, color="grey")
+    for ax, title in zip(axes, ("choice score: mean of 4 simulated rates (%)",
+                                "val isolated, rectangle metric (%)"), strict=True):
+        ax.set_xscale("log")
+        ax.set_xlabel("training images (equal optimiser steps)")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", type=Path)
+    ap.add_argument("--png", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    rows = load(args.runs)
+    if not rows:
+        print(f"error: no *.eval.jsonl in {args.runs}", file=sys.stderr)
+        return 2
+    print(table(rows))
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1) + "\n")
+    if args.png:
+        plot(rows, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
