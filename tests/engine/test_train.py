@@ -93,12 +93,13 @@ def test_resume_after_an_epoch_and_mid_epoch_is_bit_identical(cornell_root, tmp_
         if (epoch, step) == (1, 1):
             os.kill(os.getpid(), signal.SIGINT)
 
+    before = signal.getsignal(signal.SIGINT)  # default; ignored where run in the background
     stopped = train(tiny(cornell_root, tmp_path / "sigint", cache_dir, num_workers=1),
                     on_step=interrupt)
     assert stopped.interrupted and stopped.epochs_completed == 1
     state = torch.load(stopped.last_checkpoint, weights_only=True)["training_state"]
     assert (state["epoch"], state["step_in_epoch"]) == (1, 1)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handler restored
+    assert signal.getsignal(signal.SIGINT) is before  # the trainer's handler removed again
     done = train(resume_config(stopped.run_dir))
     assert not done.interrupted and done.epochs_completed == 2
     assert_same_weights(straight.last_checkpoint, done.last_checkpoint)
