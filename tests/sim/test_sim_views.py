@@ -180,3 +180,4 @@ def test_dataset_stats_script_counts_what_the_files_hold(runs):
     assert out["total"]["grasps"] == s3.grasps and out["total"]["scenes"] == 2
     assert out["instances"] == len({p.parent.name for p in labels})  # isolated: folder = object
     assert sum(out["cameras"].values()) == len(labels)
+

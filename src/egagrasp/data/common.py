@@ -179,6 +179,7 @@ class ImageGraspDataset(GraspDataset):
         #: items carry failed grasps or partial labels: samples get ``neg`` and ``known`` maps
         self.extra_targets = any(it.negatives is not None or it.partial for it in items)
         self._windows: dict[int, CropWindow] = {}
+        self._no_view_labels: set[int] = set()  # top-down items whose labels all left the view
         self._rng_key: tuple | None = None
         self._gen: np.random.Generator | None = None
         aug = self.augmentation
@@ -250,7 +251,12 @@ class ImageGraspDataset(GraspDataset):
             g = self.topdown_grasps(i)
             if not len(g):  # a frame of failed grasps only: centred on those
                 g = np.asarray(self.arrays(i).get("negatives", np.zeros((0, 5))))
-            cx, cy = gt_centre(g.reshape(-1, 5))
+            if len(g):
+                cx, cy = gt_centre(g.reshape(-1, 5))
+            else:  # no label survived into the view (their coordinates not finite there)
+                hh, ww = np.asarray(self.arrays(i)["depth"]).shape[:2]
+                cx, cy = (ww - 1) / 2, (hh - 1) / 2
+                self._warn_no_view_labels(i)
             w = CropWindow(int(round(cx - (s - 1) / 2)), int(round(cy - (s - 1) / 2)), s, s)
             self._windows[i] = w
         if w is None:
@@ -260,6 +266,18 @@ class ImageGraspDataset(GraspDataset):
             w = crop_window(self.source_shape(i), self.prep, centre)
             self._windows[i] = w
         return w
+
+    def _warn_no_view_labels(self, i: int) -> None:
+        """Count (and say once per item) a top-down item none of whose labels survives into
+        its view: it trains as a crop of its view's centre with no positive label."""
+        if i in self._no_view_labels:
+            return
+        self._no_view_labels.add(i)
+        self.skipped["labels_not_in_view"] += 1
+        warnings.warn(f"item {self.items[i].item_id}: none of its labels maps into its "
+                      "top-down view; it trains as a "
+                      "crop of the view's centre without positives", io.LabelWarning,
+                      stacklevel=3)
 
     def context_window(self, i: int) -> CropWindow:
         """The window the cache stores: ``window(i)`` with the augmentation margin, at the
