@@ -99,3 +99,27 @@ def test_folder_dataset_follows_linked_folders_once(tmp_path, write_folder_item)
     ds = FolderDataset(tmp_path / "set", cache_dir=tmp_path / "cache")
     assert ds.item_ids == ["one/a/0_a", "two/b/0_b"]
     assert ds.object_ids == ["a", "b"]
+
+
+def test_an_item_whose_labels_leave_its_view_trains_without_positives(tmp_path):
+    """A generated view (clutter-b scene 45, view 1: a D435 53.6° from vertical, 0.39 m above
+    the table) whose one label sits on a stereo-depth artefact 13.7 cm above the support:
+    carried into the top-down view its angle and opening are not finite, so it has no label
+    there. It trains as a label-free crop of the view's centre, counted and said once,
+    instead of stopping the run ("crop='gt' needs at least one ground-truth grasp")."""
+    from pathlib import Path
+
+    from egagrasp.data.io import LabelWarning
+
+    root = Path(__file__).parent / "samples" / "label_off_view"
+    prep = Preprocessing(view="topdown", depth_norm="height", channels="d", input_size=112,
+                         resolution=0.0025, width_scale=64.0, ground="local")
+    ds = FolderDataset(root, prep=prep, depth="stereo", augment=True, cache=False)
+    assert len(ds) == 1 and len(ds.items[0].grasps) == 1
+    assert len(ds.topdown_grasps(0)) == 0
+    with pytest.warns(LabelWarning, match="none of its labels maps into"):
+        sample = ds[0]
+    assert tuple(sample["x"].shape[-2:]) == (112, 112)
+    assert float(sample["quality"].sum()) == 0.0  # no positive anywhere in the crop
+    ds[0]
+    assert ds.skipped["labels_not_in_view"] == 1
