@@ -39,3 +39,15 @@ def jacquard_root(samples: Path) -> Path:
 @pytest.fixture(scope="session")
 def tabletop_dir(samples: Path) -> Path:
     return samples / "scenes" / "tabletop_rgbd"
+
+
+@pytest.fixture(scope="module")
+def tabletop_frame(tabletop_dir: Path):
+    """The shared real 1280×720 RGB-D frame: (rgb, depth in m, CameraIntrinsics), read once
+    per test module."""
+    from egagrasp.camera import CameraIntrinsics
+    from egagrasp.engine.predict import read_frame
+
+    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
+                                 tabletop_dir / "camera.json")
+    return rgb, depth, CameraIntrinsics.from_dict(cam)

@@ -21,15 +21,12 @@ import pytest
 
 from egagrasp import table_plane, topdown
 from egagrasp.camera import CameraIntrinsics
-from egagrasp.engine.predict import read_frame
 from egagrasp.topdown import REUSE_SAMPLE, PlaneCache, Workspace, topdown_view
 
 
 @pytest.fixture(scope="module")
-def frame(tabletop_dir):
-    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
-                                 tabletop_dir / "camera.json")
-    return rgb, depth, CameraIntrinsics.from_dict(cam)
+def frame(tabletop_frame):
+    return tabletop_frame
 
 
 @pytest.fixture(scope="module")

@@ -14,8 +14,7 @@ import numpy as np
 import pytest
 
 from egagrasp import models
-from egagrasp.camera import CameraIntrinsics
-from egagrasp.engine.predict import Predictor, read_frame
+from egagrasp.engine.predict import Predictor
 from egagrasp.grasp import geometry
 from egagrasp.models import hub
 from egagrasp.models.hub import DEFAULT_WEIGHTS
@@ -25,10 +24,8 @@ pytest.importorskip("onnx")
 
 
 @pytest.fixture(scope="module")
-def frame(tabletop_dir):
-    rgb, depth, cam = read_frame(tabletop_dir / "color.png", tabletop_dir / "depth.png",
-                                 tabletop_dir / "camera.json")
-    return rgb, depth, CameraIntrinsics.from_dict(cam)
+def frame(tabletop_frame):
+    return tabletop_frame
 
 
 @pytest.fixture(scope="module")

@@ -193,9 +193,9 @@ def generate_scene(config: GenerateConfig, index: int, root: str | os.PathLike,
     folder.mkdir(parents=True, exist_ok=True)
     _write_frame(folder / prefix, frame, index_of, np.array(keep).reshape(-1, 5))
     view_stats = []
+    verified, verified_targets = np.asarray(grasps)[success], np.asarray(targets)[success]
     for v, (frame_v, domain_v) in enumerate(views, start=1):
-        labels = project_grasps(np.asarray(grasps)[success], np.asarray(targets)[success],
-                                frame, frame_v, config.approach)
+        labels = project_grasps(verified, verified_targets, frame, frame_v, config.approach)
         _write_frame(folder / scene_paths(root, plan, v)[1], frame_v, index_of, labels)
         view_stats.append({"view": v, "grasps": int(len(labels)),
                            "camera": {"intrinsics": frame_v.intrinsics.to_dict(),
