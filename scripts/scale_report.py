@@ -4,10 +4,13 @@ as a PNG, and the rows as JSON.
 
     python scripts/scale_report.py WORK/runs [--png docs/eganet-scale-curve.png]
                                               [--json docs/eganet-scale-results.json]
+                                              [--previous docs/eganet-scale-results.json]
 
 A run folder ``NAME-IMAGES[-TAG]`` of ``eval-…`` is one point: model NAME trained on IMAGES
 images; ``packaged-NAME`` rows are the packaged models through the same evaluation.
-The choice score is the mean of the four simulated rates (val isolated and clutter: the
+``--previous`` adds the rows of an earlier report's JSON whose run this folder does not hold
+(runs measured in an earlier session, on a machine that is gone); a run in both is this
+folder's.  The choice score is the mean of the four simulated rates (val isolated and clutter: the
 rectangle metric on held-out scenes of train objects; sim isolated and clutter: grasp success
 on test objects, seed 4242).
 """
@@ -57,6 +60,18 @@ def load(runs: Path) -> list[dict]:
             row["score"] = sum(row[k][0] / row[k][1] for k in SIM) / len(SIM)
         rows.append(row)
     return rows
+
+
+def merge(rows: list[dict], previous: list[dict]) -> list[dict]:
+    """``rows`` plus the ``previous`` rows whose run is not among them (JSON lists back to
+    tuples, as :func:`load` makes them)."""
+    have = {r["run"] for r in rows}
+    out = list(rows)
+    for r in previous:
+        if r["run"] in have:
+            continue
+        out.append({k: tuple(v) if isinstance(v, list) else v for k, v in r.items()})
+    return out
 
 
 def table(rows: list[dict]) -> str:
@@ -111,8 +126,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", type=Path)
     ap.add_argument("--png", type=Path, default=None)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--previous", type=Path, default=None,
+                    help="an earlier report's JSON: its runs this folder lacks are added")
     args = ap.parse_args(argv)
     rows = load(args.runs)
+    if args.previous is not None:
+        rows = merge(rows, json.loads(args.previous.read_text()))
     if not rows:
         print(f"error: no *.eval.jsonl in {args.runs}", file=sys.stderr)
         return 2
