@@ -33,8 +33,8 @@ import numpy as np
 from egagrasp.camera import CameraIntrinsics, GraspPose, NoDepthError, grasp_to_pose
 from egagrasp.grasp import geometry
 
-__all__ = ["APPROACHES", "GraspPlanner", "Plan", "PlannedGrasp", "Proposal", "RGBDFrame",
-           "no_grasp_reason"]
+__all__ = ["APPROACHES", "TRACK_RADIUS_M", "GraspPlanner", "Plan", "PlannedGrasp", "Proposal",
+           "RGBDFrame", "nearest_grasp", "no_grasp_reason"]
 
 APPROACHES = ("auto", "vertical", "camera")
 
@@ -357,6 +357,29 @@ def no_grasp_reason(out: dict[str, Any]) -> str:
         return (f"all {len(dropped)} candidate(s) were dropped ({'; '.join(reasons[:3])}"
                 f"{', …' if len(reasons) > 3 else ''})")
     return "no quality peak reached the threshold"
+
+
+#: how far (m, in the horizontal plane) the grasp a closed loop follows may jump between two
+#: frames (:func:`nearest_grasp`; the simulator's and the robot's closed loops)
+TRACK_RADIUS_M = 0.08
+
+
+def nearest_grasp(points: Any, here: Any, radius: float = TRACK_RADIUS_M
+                  ) -> tuple[int | None, float]:
+    """The closed loops' tracking rule (issue 26): of the new plan's grasp positions
+    ``points`` (each ``[x, y, …]``; only x and y count), the index of the one nearest
+    ``here`` (the grasp followed so far) and its horizontal distance — or ``(None,
+    distance)`` when even the nearest is farther than ``radius`` (the caller keeps the
+    grasp it follows), ``(None, inf)`` without points.  Ties go to the first (best-ranked).
+
+    Used by :func:`egagrasp.sim.closed_loop.follow` and by the robot loop's closed-loop
+    approach (:mod:`egagrasp.pipeline.tracking`)."""
+    h = np.asarray(here, dtype=np.float64)[:2]
+    dist = [float(np.linalg.norm(np.asarray(p, dtype=np.float64)[:2] - h)) for p in points]
+    if not dist:
+        return None, float("inf")
+    j = int(np.argmin(dist))
+    return (j if dist[j] <= radius else None), dist[j]
 
 
 def _check_approach(approach: Any) -> str:

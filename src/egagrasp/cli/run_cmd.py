@@ -3,6 +3,7 @@
     egagrasp run --camera replay:DIR --robot none --json        (the packaged EGA-Net)
     egagrasp run --camera replay:DIR --weights best.pt --backend onnxruntime --json
     egagrasp run --camera sim --robot sim --weights best.pt --attempts 20
+    egagrasp run --camera sim --robot sim --push 3-5 --closed-loop --attempts 20
     egagrasp run --camera realsense --robot dry-run --weights best.pt --calibration cal.json
     egagrasp run --camera realsense:123456789 --robot ur:192.168.1.10 --weights best.pt \\
         --calibration cal.json --cell cell.json --attempts 10
@@ -75,7 +76,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=int, default=30, help="RealSense frame rate")
     p.add_argument("--gripper", default=None, choices=["robotiq", "tool-io", "none"],
                    help="UR gripper (default robotiq, or the cell file's)")
+    p.add_argument("--closed-loop", action="store_true",
+                   help="closed-loop approach: re-detect while servoing to the pre-grasp and "
+                        "follow the grasp if the object moved (a robot that streams: ur, "
+                        "sim, dry-run; docs/robot.md, 'Closed loop')")
+    p.add_argument("--closed-loop-hz", type=float, default=None, metavar="HZ",
+                   help="its re-detection rate (default 20, or the cell file's "
+                        "loop.closed_loop_hz)")
     add_sim_cell_arguments(p)
+    p.add_argument("--push", metavar="CM", default=None,
+                   help="simulated cell: push the object nearest the chosen grasp this far at "
+                        "the start of each approach, e.g. 3-5 (cm, drawn per attempt) or 4")
     p.add_argument("--yes", action="store_true",
                    help="do not ask for confirmation before moving a real robot")
     p.add_argument("--json", action="store_true",
@@ -160,8 +171,14 @@ def run(args: Any) -> int:
     if getattr(args, "explore", None) is not None:
         loop_cfg["explore"] = args.explore
         loop_cfg.setdefault("explore_seed", args.seed)
+    if getattr(args, "closed_loop", False):
+        loop_cfg["closed_loop"] = True
+    if getattr(args, "closed_loop_hz", None) is not None:
+        loop_cfg["closed_loop_hz"] = args.closed_loop_hz
     cam_kind = args.camera.partition(":")[0]
     robot_kind = args.robot.partition(":")[0]
+    if getattr(args, "push", None) is not None and cam_kind != "sim":
+        raise ValueError("--push pushes objects of the simulated cell: it needs --camera sim")
     calibration = load_calibration(args.calibration) if args.calibration else None
     if robot_kind in ("ur", "dry-run") and calibration is None:
         raise ValueError(f"--robot {args.robot} needs --calibration (the camera pose in the "
@@ -202,6 +219,8 @@ def run(args: Any) -> int:
         robot = open_robot(args.robot, args, cell_cfg, limits, sim_cell)
         if robot_kind == "sim":
             loop_cfg.setdefault("home", robot.home)
+            if loop_cfg.get("closed_loop"):  # the arm reaches in from outside the view
+                loop_cfg.setdefault("closed_loop_start", sim_cell.approach_start_pose)
         run_dir = Path(args.run_dir or Path("runs") / _dt.datetime.now().strftime(
             "%Y%m%d-%H%M%S"))
         info = {"command": "egagrasp run", "camera": args.camera, "robot": args.robot,

@@ -201,18 +201,9 @@ def _model_policy(args):
 
 def _push_range(text: str | None) -> tuple[float, float] | None:
     """``--push`` "3-5" / "4" (cm) → (m, m)."""
-    if text is None:
-        return None
-    import math
+    from egagrasp.pipeline.factories import parse_push_cm
 
-    try:
-        parts = [float(v) for v in str(text).split("-")]
-    except ValueError:
-        parts = []
-    if len(parts) not in (1, 2) or not all(math.isfinite(v) for v in parts) or min(parts) < 0 \
-            or max(parts) > 30 or parts[0] > parts[-1]:
-        raise ValueError(f"--push: give a distance in cm (0-30) or a range LO-HI, got {text!r}")
-    return parts[0] / 100, parts[-1] / 100
+    return parse_push_cm(text)
 
 
 def _benchmark(args) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 
 from egagrasp.camera import CameraIntrinsics
 
-__all__ = ["Camera", "Frame", "Robot", "make_frame"]
+__all__ = ["Camera", "Frame", "Robot", "make_frame", "supports_streaming"]
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,20 @@ class Camera(Protocol):
 @runtime_checkable
 class Robot(Protocol):
     """An arm with a parallel gripper.  Every implementation checks its
-    :class:`~egagrasp.hardware.robot.SafetyLimits` before any motion."""
+    :class:`~egagrasp.hardware.robot.SafetyLimits` before any motion.
+
+    Optional capability, streaming (the closed-loop approach, ``LoopConfig.closed_loop``;
+    not part of the runtime check, see :func:`supports_streaming`): a ``can_servo = True``
+    attribute and
+
+    * ``servo_to(T_base_tcp, dt, *, speed=None)``: a non-blocking setpoint the controller
+      moves towards for ``dt`` seconds, after the pose checks of ``move_to`` and a step
+      check (the distance from the current pose over ``dt`` at most ``max_speed``);
+    * ``servo_stop()``: end the stream (decelerate).
+
+    :class:`~egagrasp.hardware.robot.GuardedRobot` implements both for its subclasses
+    (dry run, UR ``servoL``, the simulated gripper).
+    """
 
     def current_pose(self) -> np.ndarray:
         """4×4 ``T_base_tcp``."""
@@ -117,3 +130,10 @@ class Robot(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def supports_streaming(robot: Any) -> bool:
+    """Whether ``robot`` streams setpoints (``can_servo`` and ``servo_to``/``servo_stop``:
+    the optional capability of :class:`Robot`)."""
+    return bool(getattr(robot, "can_servo", False)) and callable(
+        getattr(robot, "servo_to", None)) and callable(getattr(robot, "servo_stop", None))

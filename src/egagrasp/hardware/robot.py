@@ -7,6 +7,10 @@ implementation's ``_move_to`` is called, and whose gripper commands clamp the wi
 violation raises :class:`SafetyError` with a message saying which limit and by how much; the
 robot does not move.
 
+Streamed setpoints (:meth:`GuardedRobot.servo_to`, the closed-loop approach) get the same
+pose checks plus a step check: the distance from the current pose over the period must not
+exceed ``max_speed`` (the turn ``max_joint_speed``).
+
 Linear moves between two poses inside the (convex) box and above the (planar) floor stay
 inside, so checking the target suffices for ``moveL``; joint moves are checked at their target
 only (keep the robot's own safety planes configured too, see docs/robot.md).
@@ -367,7 +371,8 @@ class GuardedRobot:
 
     Subclasses implement ``current_pose()``, ``_move_to(T, speed, acceleration, linear)``,
     ``_gripper_move(width_m)`` (→ None) and ``_gripper_close(width_m, force)`` (→ measured
-    width or None).
+    width or None); a robot that streams setpoints (the closed-loop approach) also sets
+    ``can_servo = True`` and implements ``_servo_to(T, dt)`` and ``_servo_stop()``.
 
     Args:
         limits: the safety limits.
@@ -413,6 +418,62 @@ class GuardedRobot:
         T, v, a = self.check_move(T_base_tcp, speed, acceleration, linear)
         self._move_to(T, v, a, linear)
 
+    # ------------------------------------------------------------------ streaming
+
+    #: whether the robot streams setpoints (:meth:`servo_to`); the closed-loop approach
+    #: (``LoopConfig.closed_loop``) refuses a robot without it before anything moves
+    can_servo: bool = False
+
+    def check_servo(self, T_base_tcp: np.ndarray, dt: float, speed: float | None = None
+                    ) -> np.ndarray:
+        """The checks of :meth:`servo_to` without moving: the pose (:meth:`SafetyLimits.
+        check_pose`), ``dt`` and ``speed``, and the step from the current pose — its
+        distance over ``dt`` must not exceed ``max_speed``, its rotation over ``dt`` not
+        ``max_joint_speed`` (the wrist's) — so a jump of the target (a grasp followed that
+        moved) never becomes a fast motion.  Returns the checked pose."""
+        if isinstance(dt, bool) or not isinstance(dt, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(dt) or not 0.0 < float(dt) <= 1.0:
+            raise SafetyError(f"refused servo step: dt must be a finite number of seconds in "
+                              f"(0, 1], got {dt!r}")
+        dt = float(dt)
+        v = self.speed if speed is None else float(speed)
+        self.limits.check_motion(v, self.acceleration)
+        T = self.limits.check_pose(T_base_tcp, "servo target")
+        here = self.current_pose()
+        step = float(np.linalg.norm(T[:3, 3] - here[:3, 3]))
+        if step / dt > self.limits.max_speed * (1 + 1e-9):
+            raise SafetyError(
+                f"refused servo step: {step * 1000:.1f} mm in {dt * 1000:.0f} ms is "
+                f"{step / dt:.3f} m/s, above the speed limit max_speed "
+                f"{self.limits.max_speed:g} m/s")
+        c = (np.trace(here[:3, :3].T @ T[:3, :3]) - 1.0) / 2.0
+        turn = float(np.arccos(np.clip(c, -1.0, 1.0)))
+        if turn / dt > self.limits.max_joint_speed * (1 + 1e-9):
+            raise SafetyError(
+                f"refused servo step: a {np.degrees(turn):.1f}° turn in {dt * 1000:.0f} ms is "
+                f"{turn / dt:.3f} rad/s, above max_joint_speed "
+                f"{self.limits.max_joint_speed:g} rad/s")
+        return T
+
+    def servo_to(self, T_base_tcp: np.ndarray, dt: float, *, speed: float | None = None
+                 ) -> None:
+        """Stream one setpoint: the controller moves the TCP towards ``T_base_tcp`` for
+        ``dt`` seconds and returns without waiting for it (real-time servoing, UR
+        ``servoL``).  Checked first (:meth:`check_servo`: the pose's limits, and the step
+        from the current pose at most ``max_speed`` × ``dt``); raises SafetyError, nothing
+        moves.  End a stream with :meth:`servo_stop`.  A robot without streaming
+        (:attr:`can_servo` false) raises RobotError before any check."""
+        if not self.can_servo:
+            raise RobotError(f"{type(self).__name__} cannot stream setpoints (servo_to): "
+                             "the closed-loop approach needs a robot that can")
+        T = self.check_servo(T_base_tcp, dt, speed)
+        self._servo_to(T, float(dt))
+
+    def servo_stop(self) -> None:
+        """End a stream of :meth:`servo_to` setpoints (the controller decelerates)."""
+        if self.can_servo:
+            self._servo_stop()
+
     def open_gripper(self, width_m: float | None = None) -> float:
         w = self.limits.clamp_width(width_m)
         self._gripper_move(w)
@@ -443,6 +504,12 @@ class GuardedRobot:
                  linear: bool) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _servo_to(self, T: np.ndarray, dt: float) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _servo_stop(self) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
     def _gripper_move(self, width_m: float) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -454,7 +521,8 @@ class GuardedRobot:
 class DryRunRobot(GuardedRobot):
     """A robot that checks and logs every command and moves nothing.
 
-    Its pose follows the commands (starting at ``home``), so the loop runs end to end; every
+    Its pose follows the commands (starting at ``home``; a streamed ``servo_to`` setpoint is
+    recorded as ``servoL`` and reached at once), so the loop runs end to end; every
     command is appended to :attr:`actions` (dicts) and logged on ``egagrasp.robot``.
     ``close_gripper`` returns None: a dry run cannot tell whether something was grasped.
     """
@@ -482,6 +550,15 @@ class DryRunRobot(GuardedRobot):
         self._record("moveL" if linear else "moveJ", pose=[round(v, 4) for v in to_pose_vector(T)],
                      speed=speed, acceleration=acceleration)
         self._pose = T.copy()
+
+    can_servo = True
+
+    def _servo_to(self, T: np.ndarray, dt: float) -> None:
+        self._record("servoL", pose=[round(v, 4) for v in to_pose_vector(T)], dt=round(dt, 4))
+        self._pose = T.copy()
+
+    def _servo_stop(self) -> None:
+        self._record("servoStop")
 
     def _gripper_move(self, width_m: float) -> None:
         self._record("open_gripper", width_m=round(width_m, 4))

@@ -50,13 +50,20 @@ class SimCell:
             everyday ones of :mod:`egagrasp.sim.objects`); default the simulator's default.
         fresh_scenes: every frame shows a new scene (independent trials, for measuring a
             success rate with an interval), instead of clearing the table first.
+        push_m: (low, high) m, or None: at the start of each approach the object nearest
+            the chosen grasp slides a distance drawn from this range in a random horizontal
+            direction (:func:`egagrasp.sim.closed_loop.push_object`; ``run --push 3-5``),
+            what the closed-loop approach is measured against (issue 26).  The draws have
+            their own generator, seeded from ``seed``: the same pushes with and without the
+            closed loop.
     """
 
     def __init__(self, layout: str = "clutter", seed: int = 0, index: int = 0,
                  split: str = "test", intrinsics: CameraIntrinsics | None = None,
                  tilt_deg: float = 0.0, materials: tuple[str, ...] = ("opaque",),
                  kinds: tuple[str, ...] | None = None, fresh_scenes: bool = False,
-                 distance_m: float = 0.8, n_objects: int | None = None) -> None:
+                 distance_m: float = 0.8, n_objects: int | None = None,
+                 push_m: tuple[float, float] | None = None) -> None:
         from egagrasp.sim.camera import SimCamera, check_distance, default_pose
         from egagrasp.sim.gripper import GripperParams
         from egagrasp.sim.world import World
@@ -68,12 +75,25 @@ class SimCell:
         self.fresh_scenes = bool(fresh_scenes)
         self.n_objects = None if n_objects is None else int(n_objects)
         self._frames = 0
+        #: the simulated robot's gripper is in view (an approach is going on): frames read
+        #: then keep the scene (:class:`SimulatedCamera`)
+        self.arm_in_view = False
         self.world = World()
         self.camera = SimCamera(intrinsics, default_pose(distance, tilt_deg))
         self.gripper_params = GripperParams()
         self.gripper: Any = None
         self.scene: Any = None
         self.rng = np.random.default_rng(seed)
+        if push_m is not None:
+            lo, hi = (float(v) for v in push_m)
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi <= 0.3):
+                raise ValueError(f"push_m must be (low, high) with 0 ≤ low ≤ high ≤ 0.3 m, got "
+                                 f"{push_m!r}")
+            push_m = (lo, hi)
+        self.push_m = push_m
+        #: the pushes' own draws (not the camera's generator): the same pushes whatever
+        #: else draws
+        self.push_rng = np.random.default_rng([int(seed), 26])
         self.new_scene()
 
     @property
@@ -112,6 +132,24 @@ class SimCell:
                 self.scene.bodies.remove(b)
         return done
 
+    @property
+    def approach_start_pose(self) -> np.ndarray:
+        """Where the simulated arm enters the camera's view for a closed-loop approach: TCP
+        0.3 m to the side of the table centre (towards the bin) and 0.4 m up, pointing
+        down — outside the default camera's view, as a real arm reaching in from its base
+        (the simulator's benchmark starts its transit 0.30 m to the side too)."""
+        return top_down(0.30, 0.0, 0.40)
+
+    def push_near(self, xy: np.ndarray) -> dict[str, Any] | None:
+        """With ``push_m``: push the object on the table nearest ``xy`` (m, base = world);
+        returns what was done (:func:`egagrasp.sim.closed_loop.push_object`), else None."""
+        if self.push_m is None:
+            return None
+        from egagrasp.sim.closed_loop import push_object
+
+        return push_object(self.world, self.objects_on_table(), np.asarray(xy, float),
+                           self.push_rng, self.push_m)
+
     def close(self) -> None:
         self.world.close()
 
@@ -128,10 +166,11 @@ class SimulatedCamera:
 
     def read(self) -> Frame:
         cell = self.cell
-        cell.clear_bin()
-        if not cell.objects_on_table() or (cell.fresh_scenes and cell._frames):
-            cell.new_scene()
-        cell._frames += 1
+        if not cell.arm_in_view:  # a new attempt's frame (not one of an approach)
+            cell.clear_bin()
+            if not cell.objects_on_table() or (cell.fresh_scenes and cell._frames):
+                cell.new_scene()
+            cell._frames += 1
         materials = {b: cell.scene.materials.get(b, "opaque") for b in cell.scene.bodies}
         f = cell.camera.capture(cell.world, materials, cell.rng)
         return make_frame(f.rgb, f.depth, f.intrinsics, timestamp=cell.world.sim_time,
@@ -165,6 +204,17 @@ class SimulatedRobot(GuardedRobot):
         self._parked = True
         self._in_bin_before: set[int] = set()
 
+    @property
+    def _parked(self) -> bool:
+        return self.__parked
+
+    @_parked.setter
+    def _parked(self, value: bool) -> None:
+        # the camera frames of an approach (the closed loop's) keep the scene: no new
+        # scene, no bin clearing while the gripper is in view
+        self.__parked = bool(value)
+        self.cell.arm_in_view = not value
+
     def current_pose(self) -> np.ndarray:
         return self._pose.copy() if self._parked else self.cell.gripper.pose()
 
@@ -184,6 +234,28 @@ class SimulatedRobot(GuardedRobot):
                                    if self.cell.world.bin.contains(self.cell.world.position(b))}
             return
         g._move(T, speed)
+
+    # ------------------------------------------------------------------- streaming
+
+    can_servo = True
+
+    def _servo_to(self, T: np.ndarray, dt: float) -> None:
+        """The floating gripper driven towards ``T`` in a straight line while the world
+        steps ``dt`` seconds (a servo setpoint); from out of view it appears at ``T``
+        first, as a move does."""
+        if self._parked:
+            self._move_to(T, self.speed, self.acceleration, True)  # appear (no physics)
+            self.cell.world.step(max(int(round(dt / self.cell.world.time_step)) - 1, 0))
+            return
+        self.cell.gripper.servo(T, dt)
+
+    def _servo_stop(self) -> None:
+        pass  # the floating gripper holds its last setpoint
+
+    def on_approach_start(self, grasp_xy: np.ndarray) -> dict[str, Any] | None:
+        """Hook of the loop at the start of each approach: the cell's push
+        (:meth:`SimCell.push_near`; None without ``push_m``)."""
+        return self.cell.push_near(grasp_xy)
 
     def _gripper_move(self, width_m: float) -> None:
         g = self.cell.gripper

@@ -43,7 +43,12 @@ __all__ = ["RobotiqGripper", "ToolIOGripper", "URPoseReader", "URRobot", "check_
 
 #: Options of :class:`URRobot` a cell file's ``ur`` section may set.
 UR_OPTIONS = ("speed", "acceleration", "joint_speed", "joint_acceleration", "gripper",
-              "gripper_options", "tcp_offset", "check_reachable")
+              "gripper_options", "tcp_offset", "check_reachable", "servo_lookahead_time",
+              "servo_gain")
+
+#: ranges ur_rtde accepts for ``servoL``'s ``lookahead_time`` (s) and ``gain``
+SERVO_LOOKAHEAD_RANGE = (0.03, 0.2)
+SERVO_GAIN_RANGE = (100.0, 2000.0)
 
 
 def check_ur_options(options: dict[str, Any], limits: SafetyLimits) -> None:
@@ -90,6 +95,11 @@ def check_ur_options(options: dict[str, Any], limits: SafetyLimits) -> None:
         if float(np.linalg.norm(xyz)) > 0.5:
             raise ValueError(f"tcp_offset puts the TCP {np.linalg.norm(xyz):.3f} m from the "
                              "flange (at most 0.5 m)")
+    if options.get("servo_lookahead_time") is not None:
+        _number(options["servo_lookahead_time"], "servo_lookahead_time",
+                *SERVO_LOOKAHEAD_RANGE, "s")
+    if options.get("servo_gain") is not None:
+        _number(options["servo_gain"], "servo_gain", *SERVO_GAIN_RANGE, "")
     if "check_reachable" in options and not isinstance(options["check_reachable"], bool):
         raise ValueError(f"check_reachable must be true or false, got "
                          f"{options['check_reachable']!r}")
@@ -304,7 +314,11 @@ class URRobot(GuardedRobot):
         gripper_options: keyword arguments of :class:`RobotiqGripper` / :class:`ToolIOGripper`.
         tcp_offset: if given, ``setTcp`` with this pose ``[x, y, z, rx, ry, rz]`` (flange →
             TCP); otherwise the TCP configured on the teach pendant is used.
-        check_reachable: also ask the controller (``isPoseWithinSafetyLimits``) before a move.
+        check_reachable: also ask the controller (``isPoseWithinSafetyLimits``) before a move
+            (and before each streamed setpoint).
+        servo_lookahead_time, servo_gain: ``servoL``'s smoothing look-ahead (s, 0.03–0.2)
+            and proportional gain (100–2000) of the closed-loop approach's streamed
+            setpoints (:meth:`servo_to`); ur_rtde's example values 0.1 s and 300.
         control, receive, io: injected RTDE interfaces (tests); created from ``host`` if None.
     """
 
@@ -313,12 +327,14 @@ class URRobot(GuardedRobot):
                  joint_acceleration: float = 0.8, gripper: str | Any = "robotiq",
                  gripper_options: dict[str, Any] | None = None,
                  tcp_offset: Sequence[float] | None = None, check_reachable: bool = True,
+                 servo_lookahead_time: float = 0.1, servo_gain: float = 300.0,
                  control: Any = None, receive: Any = None, io: Any = None) -> None:
         limits = limits or SafetyLimits()
         opts = {"speed": speed, "acceleration": acceleration, "joint_speed": joint_speed,
                 "joint_acceleration": joint_acceleration, "gripper": gripper,
                 "gripper_options": dict(gripper_options or {}), "tcp_offset": tcp_offset,
-                "check_reachable": check_reachable}
+                "check_reachable": check_reachable,
+                "servo_lookahead_time": servo_lookahead_time, "servo_gain": servo_gain}
         try:  # before connecting: a bad configuration never reaches the controller
             check_ur_options({**opts, "gripper": gripper if isinstance(gripper, str)
                               else "object"}, limits)
@@ -338,6 +354,9 @@ class URRobot(GuardedRobot):
         self.control, self.receive = control, receive
         self._io = io
         self.check_reachable = check_reachable
+        self.servo_lookahead_time, self.servo_gain = float(servo_lookahead_time), \
+            float(servo_gain)
+        self._servo_last: float | None = None  # monotonic time of the last setpoint
         if tcp_offset is not None:
             if not self.control.setTcp([float(v) for v in tcp_offset]):
                 raise RobotError(f"setTcp({list(tcp_offset)}) failed")
@@ -405,7 +424,39 @@ class URRobot(GuardedRobot):
 
     def stop(self) -> None:
         """Decelerate to a stop."""
+        if self._servo_last is not None:
+            self._servo_stop()
         self.control.stopL(self.limits.max_acceleration)
+
+    # --------------------------------------------------------------------- streaming
+
+    can_servo = True
+
+    def _servo_to(self, T: np.ndarray, dt: float) -> None:
+        """``servoL(pose, 0, 0, dt, lookahead_time, gain)`` (ur_rtde ignores speed and
+        acceleration of servoL: the step check of :meth:`check_servo` bounds the speed).
+        Setpoints are sent at most every ``dt`` seconds: a caller faster than ``dt`` waits
+        here, so the controller's target is never more than one checked step ahead."""
+        self._check_state()
+        pose = to_pose_vector(T)
+        if self.check_reachable and not self.control.isPoseWithinSafetyLimits(pose):
+            raise RobotError(f"the controller reports servo target {np.round(pose, 4).tolist()}"
+                             " unreachable or outside its own safety limits")
+        if self._servo_last is not None:
+            wait = self._servo_last + dt - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        self._servo_last = time.monotonic()
+        if not self.control.servoL(pose, 0.0, 0.0, dt, self.servo_lookahead_time,
+                                   self.servo_gain):
+            raise RobotError(f"servoL to {np.round(pose, 4).tolist()} failed (protective "
+                             "stop, unreachable pose or lost connection)")
+
+    def _servo_stop(self) -> None:
+        """``servoStop`` decelerating at ``max_acceleration`` (as :meth:`stop`)."""
+        self._servo_last = None
+        if not self.control.servoStop(self.limits.max_acceleration):
+            raise RobotError("servoStop failed")
 
     # ----------------------------------------------------------------------- gripper
 

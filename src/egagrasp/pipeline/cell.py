@@ -70,6 +70,9 @@ def _has_bool(value: Any) -> bool:
     return False
 
 
+#: the loop options that are TCP poses
+_POSES = ("home", "place", "closed_loop_start")
+
 #: Sanity range of each numeric loop option (low, high, unit); docs/robot.md has the table.
 LOOP_RANGES: dict[str, tuple[float, float, str]] = {
     "approach_m": (0.0, 0.5, "m"),
@@ -80,6 +83,9 @@ LOOP_RANGES: dict[str, tuple[float, float, str]] = {
     "table_tolerance_m": (0.0, 0.05, "m"),
     "tcp_yaw_offset_deg": (-360.0, 360.0, "°"),
     "explore": (0.0, 1.0, ""),
+    "closed_loop_hz": (1.0, 125.0, "Hz"),
+    "closed_loop_timeout_s": (0.1, 60.0, "s"),
+    "closed_loop_lock_m": (0.0, 0.5, "m"),
 }
 
 
@@ -113,6 +119,24 @@ class LoopConfig:
             robot's own training data: the attempts then also test grasps the model ranks
             lower, so their outcomes teach it more than confirming its favourite).  0 = off.
         explore_seed: seed of that choice (a resumed run continues with another stream).
+        closed_loop: replace the joint move to the pre-grasp by a closed-loop approach
+            (issue 26; docs/robot.md, "Closed loop"): the robot streams setpoints towards
+            the pre-grasp (``servo_to``, each step at most ``speed`` × the period and
+            checked against the limits) while every period a frame is read, the tool is
+            masked out of its depth by the robot's pose, the planner re-plans and the
+            grasp nearest the one followed (within 8 cm, passing the same safety checks as
+            the first choice) is followed; then the linear approach, close, lift and place
+            as in the open loop.  Needs a robot that streams (UR, dry run, simulated).
+        closed_loop_hz: its re-detection rate (the servo period is 1 / rate).
+        closed_loop_timeout_s: it gives up after this many seconds' worth of periods
+            (timeout × rate re-detections) and goes on with the grasp followed last.
+        closed_loop_lock_m: within this distance of the pre-grasp the grasp followed is
+            kept (no more re-detections): above the object the gripper hides it from a
+            fixed camera, and re-detections around its own shadow would make it chase
+            grasps back and forth.  0 = re-detect until the pre-grasp is reached.
+        closed_loop_start: a TCP pose the robot joint-moves to before the closed-loop
+            approach streams in (e.g. at the edge of the camera's view); None = it starts
+            where the robot is (the home pose).
     """
 
     approach_m: float = 0.10
@@ -130,6 +154,11 @@ class LoopConfig:
     save_frames: bool = True
     explore: float = 0.0
     explore_seed: int = 0
+    closed_loop: bool = False
+    closed_loop_hz: float = 20.0
+    closed_loop_timeout_s: float = 5.0
+    closed_loop_lock_m: float = 0.05
+    closed_loop_start: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name, (low, high, unit) in LOOP_RANGES.items():
@@ -137,14 +166,14 @@ class LoopConfig:
         for name, unit in (("speed", "m/s"), ("joint_speed", "rad/s")):
             if getattr(self, name) is not None:  # the robot's caps are checked per move
                 setattr(self, name, check_number(getattr(self, name), name, 0.0, 3.15, unit, True))
-        for name in ("stop_on_error", "save_frames"):
+        for name in ("stop_on_error", "save_frames", "closed_loop"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
         if isinstance(self.explore_seed, bool) or not isinstance(
                 self.explore_seed, (int, np.integer)) or self.explore_seed < 0:
             raise ValueError(f"explore_seed must be an integer ≥ 0, got {self.explore_seed!r}")
         self.explore_seed = int(self.explore_seed)
-        for name in ("home", "place"):
+        for name in _POSES:
             if getattr(self, name) is not None:
                 setattr(self, name, parse_pose(getattr(self, name), name))
 
@@ -157,14 +186,14 @@ class LoopConfig:
         if unknown:
             raise ValueError(f"unknown loop option(s) {unknown}; known: {sorted(known)}")
         d = dict(d)
-        for k in ("home", "place"):
+        for k in _POSES:
             if d.get(k) is not None:
                 d[k] = parse_pose(d[k], k)
         return cls(**d)
 
     def to_dict(self) -> dict[str, Any]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
-        for k in ("home", "place"):
+        for k in _POSES:
             d[k] = None if d[k] is None else to_pose_vector(d[k])
         return d
 
@@ -178,7 +207,7 @@ def read_cell(path: str | os.PathLike) -> dict[str, Any]:
     Refused with a ValueError that names the file and the key: JSON's non-standard
     ``NaN``/``Infinity`` literals (rejected while parsing), unknown sections or keys, a
     ``safety`` limit that is not a finite number inside its range (:class:`SafetyLimits`),
-    a loop option out of range (:class:`LoopConfig`), ``loop.home``/``loop.place`` outside
+    a loop option out of range (:class:`LoopConfig`), ``loop.home``/``loop.place``/``loop.closed_loop_start`` outside
     the workspace or below the table floor, ``loop.speed``/``loop.joint_speed`` or the ``ur``
     defaults above the caps, a Robotiq stroke narrower than ``max_width_m``.  Returns the
     parsed sections (plain JSON values; an absent section is absent).
@@ -214,7 +243,7 @@ def read_cell(path: str | os.PathLike) -> dict[str, Any]:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"cell file {path}: loop: {exc}") from None
     try:
-        for name in ("home", "place"):
+        for name in _POSES:
             T = getattr(loop, name)
             if T is not None:
                 limits.check_pose(T, f"{name} pose")

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = ["CAMERAS", "ROBOTS", "load_predictor", "open_camera", "open_robot", "open_sim_cell",
-           "parse_kinds", "parse_materials"]
+           "parse_kinds", "parse_materials", "parse_push_cm"]
 
 CAMERAS = "realsense[:SERIAL] | replay:DIR | sim"
 ROBOTS = "ur:HOST | sim | dry-run | none"
@@ -32,6 +32,23 @@ def load_predictor(weights: str, model: str | None = None, device: str = "cpu",
     return Predictor(open_model(weights, model=model, backend=backend,
                                 **(model_options or {})),
                      device=device, postprocess=post)
+
+
+def parse_push_cm(text: str | None, option: str = "--push") -> tuple[float, float] | None:
+    """``--push`` "3-5" / "4" (cm, 0–30) → (low, high) in m; None stays None."""
+    if text is None:
+        return None
+    import math
+
+    try:
+        parts = [float(v) for v in str(text).split("-")]
+    except ValueError:
+        parts = []
+    if len(parts) not in (1, 2) or not all(math.isfinite(v) for v in parts) or min(parts) < 0 \
+            or max(parts) > 30 or parts[0] > parts[-1]:
+        raise ValueError(f"{option}: give a distance in cm (0-30) or a range LO-HI, got "
+                         f"{text!r}")
+    return parts[0] / 100, parts[-1] / 100
 
 
 def parse_materials(text: str, option: str = "--materials") -> tuple[str, ...]:
@@ -65,15 +82,16 @@ def parse_kinds(text: str, option: str = "--kinds") -> tuple[str, ...]:
 def open_sim_cell(args: Any) -> Any:
     """The simulated cell (:class:`egagrasp.hardware.simulated.SimCell`) of the ``--sim-*``
     options: ``args`` has ``sim_layout``, ``seed``, ``sim_split``, ``sim_kinds`` (a comma
-    list or None), ``sim_fresh_scenes``, ``sim_tilt``, ``sim_distance``, ``sim_n_objects``
-    and ``sim_materials`` (a comma list)."""
+    list or None), ``sim_fresh_scenes``, ``sim_tilt``, ``sim_distance``, ``sim_n_objects``,
+    ``sim_materials`` (a comma list) and optionally ``push`` (``run --push``, cm)."""
     from egagrasp.hardware.simulated import SimCell
 
     kinds = parse_kinds(args.sim_kinds, "--sim-kinds") if args.sim_kinds else None
     return SimCell(layout=args.sim_layout, seed=args.seed, split=args.sim_split, kinds=kinds,
                    fresh_scenes=args.sim_fresh_scenes, tilt_deg=args.sim_tilt,
                    distance_m=args.sim_distance, n_objects=args.sim_n_objects,
-                   materials=parse_materials(args.sim_materials, "--sim-materials"))
+                   materials=parse_materials(args.sim_materials, "--sim-materials"),
+                   push_m=parse_push_cm(getattr(args, "push", None)))
 
 
 def _split(spec: str, kinds: tuple[str, ...], what: str) -> tuple[str, str | None]:

@@ -208,6 +208,10 @@ class GraspLoop:
         self.rows: list[dict[str, Any]] = read_rows(self.run_dir)
         self._explore_rng = np.random.default_rng([self.config.explore_seed, len(self.rows)])
         self._home = self.config.home
+        if self.config.closed_loop:
+            from .tracking import require_streaming
+
+            require_streaming(robot)  # before any motion, not mid-approach
         if robot is not None and self._home is None:
             self._home = robot.current_pose()
         meta = {"started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -343,36 +347,43 @@ class GraspLoop:
         safety checks."""
         if self.robot is None:
             return None, {}, []
-        limits = self.robot.limits
         current = self.robot.current_pose()
         refusals = []
         for i in (range(len(plan.grasps)) if order is None else order):
             i = int(i)
-            g = plan.grasps[i]
             try:
-                # every number of the grasp first: a NaN or negative width, a broken
-                # rotation never gets as far as a pose, a gripper command or a motion
-                limits.check_grasp(g.pose.p_base, g.pose.R_base_gripper, g.pose.width_m,
-                                   f"grasp {i}")
-                poses = grasp_tcp_poses(g, self.config, limits.floor_z, current,
-                                        limits.table_z)
-                for name, T in poses.items():
-                    limits.check_pose(T, f"{name} pose of grasp {i}")
-                    joint = name == "pregrasp"
-                    self.robot.check_move(T, linear=not joint, speed=self.config.joint_speed
-                                          if joint else self.config.speed)
-                return i, poses, refusals
+                return i, self._checked_poses(plan.grasps[i], i, current), refusals
             except (SafetyError, ValueError) as exc:
                 msg = str(exc)
                 refusals.append(msg if msg.startswith("refused") else f"refused grasp {i}: {msg}")
         return None, {}, refusals
+
+    def _checked_poses(self, g: PlannedGrasp, i: int, current: np.ndarray
+                       ) -> dict[str, np.ndarray]:
+        """The TCP poses of grasp ``i`` after every safety check (raises SafetyError or
+        ValueError): the first choice's and, in the closed loop, each grasp followed."""
+        limits = self.robot.limits
+        # every number of the grasp first: a NaN or negative width, a broken rotation never
+        # gets as far as a pose, a gripper command or a motion
+        limits.check_grasp(g.pose.p_base, g.pose.R_base_gripper, g.pose.width_m, f"grasp {i}")
+        poses = grasp_tcp_poses(g, self.config, limits.floor_z, current, limits.table_z)
+        for name, T in poses.items():
+            limits.check_pose(T, f"{name} pose of grasp {i}")
+            joint = name == "pregrasp"
+            self.robot.check_move(T, linear=not joint, speed=self.config.joint_speed
+                                  if joint else self.config.speed)
+        return poses
 
     def _execute(self, grasp: PlannedGrasp, poses: dict[str, np.ndarray],
                  row: dict[str, Any]) -> None:
         robot, cfg = self.robot, self.config
         t0 = time.perf_counter()
         row["gripper_open_m"] = robot.open_gripper(grasp.pose.width_m + cfg.width_margin_m)
-        robot.move_to(poses["pregrasp"], linear=False, speed=cfg.joint_speed)
+        if cfg.closed_loop:
+            grasp, poses = self._track(grasp, poses, row)
+        else:
+            self._approach_start(grasp, row)
+            robot.move_to(poses["pregrasp"], linear=False, speed=cfg.joint_speed)
         robot.move_to(poses["grasp"], speed=cfg.speed)
         closed = robot.close_gripper(0.0)
         row["gripper_closed_m"] = closed
@@ -401,6 +412,119 @@ class GraspLoop:
         else:
             row["outcome"], row["message"] = "failure", \
                 f"gripper closed to {min(measured) * 1000:.1f} mm: nothing held"
+
+    def _approach_start(self, grasp: PlannedGrasp, row: dict[str, Any]) -> None:
+        """The robot's hook at the start of an approach (``on_approach_start(grasp_xy)``,
+        optional: the simulated cell pushes an object there); what it returns goes into the
+        row as ``push``."""
+        hook = getattr(self.robot, "on_approach_start", None)
+        if hook is not None:
+            info = hook(np.asarray(grasp.pose.p_base, dtype=np.float64)[:2])
+            if info is not None:
+                row["push"] = info
+
+    def _track(self, grasp: PlannedGrasp, poses: dict[str, np.ndarray],
+               row: dict[str, Any]) -> tuple[PlannedGrasp, dict[str, np.ndarray]]:
+        """The closed-loop approach (``LoopConfig.closed_loop``, :mod:`.tracking`): servo
+        towards the pre-grasp of the grasp followed, re-detecting every period; returns
+        the grasp followed last and its poses (the linear approach goes on from there).
+        The row's ``closed_loop`` holds frames, switches, shift_m, ms per re-detection and
+        the rate it reached."""
+        from dataclasses import replace
+
+        from egagrasp.hardware.poses import invert_transform
+
+        from .tracking import (
+            TRACK_RADIUS_M,
+            ToolBox,
+            arrived,
+            mask_tool,
+            nearest_grasp,
+            step_towards,
+        )
+
+        robot, cfg = self.robot, self.config
+        limits = robot.limits
+        dt = 1.0 / cfg.closed_loop_hz
+        speed = min(robot.speed if cfg.speed is None else cfg.speed, limits.max_speed)
+        turn = limits.max_joint_speed if cfg.joint_speed is None else \
+            min(cfg.joint_speed, limits.max_joint_speed)
+        max_ticks = max(int(np.ceil(cfg.closed_loop_timeout_s * cfg.closed_loop_hz)), 1)
+        box = ToolBox.default(max_opening_m=limits.max_width_m)
+        if cfg.closed_loop_start is not None:
+            robot.move_to(cfg.closed_loop_start, linear=False, speed=cfg.joint_speed)
+        start_xy = np.asarray(grasp.pose.p_base, dtype=np.float64)[:2].copy()
+        info: dict[str, Any] = {"frames": 0, "switches": 0, "refused_follows": 0,
+                                "timeout": False}
+        ms_redetect: list[float] = []
+        ms_plan: list[float] = []
+        max_step = 0.0
+        ticks = 0
+        locked = False
+        self._approach_start(grasp, row)
+        try:
+            while True:
+                current = robot.current_pose()
+                if arrived(current, poses["pregrasp"]):
+                    break
+                if ticks >= max_ticks:
+                    info["timeout"] = True
+                    break
+                if not locked and np.linalg.norm(poses["pregrasp"][:3, 3] - current[:3, 3]) \
+                        <= cfg.closed_loop_lock_m:
+                    locked = True  # the gripper above the object hides it: keep the grasp
+                    info["locked_at_tick"] = ticks
+                if locked:
+                    target = step_towards(current, poses["pregrasp"], speed * dt, turn * dt)
+                    max_step = max(max_step, float(np.linalg.norm(target[:3, 3]
+                                                                  - current[:3, 3])))
+                    robot.servo_to(target, dt, speed=speed)
+                    ticks += 1
+                    continue
+                t0 = time.perf_counter()
+                frame = self.camera.read()
+                T_base_camera = self.T_base_camera()
+                depth = mask_tool(frame.depth, frame.intrinsics,
+                                  invert_transform(T_base_camera) @ current, box)
+                t1 = time.perf_counter()
+                plan = self.planner.plan(replace(frame, depth=depth), T_base_camera)
+                t2 = time.perf_counter()
+                ms_redetect.append(1000 * (t2 - t0))
+                ms_plan.append(1000 * (t2 - t1))
+                info["frames"] += 1
+                near = [g for g in plan.grasps if g.pose is not None]
+                j, dist = nearest_grasp([g.pose.p_base for g in near], grasp.pose.p_base,
+                                        TRACK_RADIUS_M)
+                if j is not None:
+                    try:
+                        new_poses = self._checked_poses(near[j], near[j].rank, current)
+                    except (SafetyError, ValueError):
+                        info["refused_follows"] += 1  # not followed: the last one is kept
+                    else:
+                        if dist > 1e-4:
+                            info["switches"] += 1
+                        grasp, poses = near[j], new_poses
+                target = step_towards(current, poses["pregrasp"], speed * dt, turn * dt)
+                max_step = max(max_step, float(np.linalg.norm(target[:3, 3] - current[:3, 3])))
+                robot.servo_to(target, dt, speed=speed)
+                ticks += 1
+        finally:
+            robot.servo_stop()
+        shift = float(np.linalg.norm(np.asarray(grasp.pose.p_base, dtype=np.float64)[:2]
+                                     - start_xy))
+        mean = float(np.mean(ms_redetect)) if ms_redetect else None
+        info.update(ticks=ticks, shift_m=round(shift, 5),
+                    ms_redetect=None if mean is None else round(mean, 2),
+                    hz=None if mean is None else round(1000.0 / mean, 2),
+                    ms_plan=round(float(np.mean(ms_plan)), 2) if ms_plan else None,
+                    rate_hz=cfg.closed_loop_hz, speed=speed, max_step_m=round(max_step, 5))
+        row["closed_loop"] = info
+        row["grasp_followed"] = grasp.to_dict()
+        row["tcp_poses_followed"] = {k: _vec(v) for k, v in poses.items()}
+        wanted = grasp.pose.width_m + cfg.width_margin_m
+        if wanted > row["gripper_open_m"] + 1e-6:  # the grasp followed is wider
+            row["gripper_open_m"] = robot.open_gripper(wanted)
+        return grasp, poses
 
     def _log(self, row: dict[str, Any]) -> None:
         self.rows.append(row)

@@ -18,7 +18,8 @@ plan.  The simulator's version of that experiment, one trial:
    gripper where it is and its pixels removed from the depth (a robot filters its own body
    from the depth by its known pose: here the simulator's segmentation gives the pixels),
    and follows the new plan's grasp nearest the one it follows (within
-   :data:`TRACK_RADIUS_M`; farther, or none: the last one is kept — what happens once the
+   :data:`TRACK_RADIUS_M`, by :func:`egagrasp.plan.nearest_grasp`, the rule the robot's
+   closed loop shares; farther, or none: the last one is kept — what happens once the
    gripper itself hides the object from a fixed camera);
 5. the grasp followed last is executed by :func:`~.gripper.execute_grasp`, as in every trial.
 
@@ -35,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from egagrasp.plan import TRACK_RADIUS_M, nearest_grasp
+
 from .world import World
 
 __all__ = ["START_OFFSET", "TRACK_RADIUS_M", "Followed", "follow", "push_object"]
@@ -43,8 +46,9 @@ __all__ = ["START_OFFSET", "TRACK_RADIUS_M", "Followed", "follow", "push_object"
 #: above, as an arm reaching in from its base
 START_OFFSET = np.array([0.30, 0.0, 0.35])
 
-#: how far (m) the grasp followed may jump between two frames
-TRACK_RADIUS_M = 0.08
+# TRACK_RADIUS_M (how far the grasp followed may jump between two frames, 0.08 m) and the
+# rule that follows the nearest grasp within it live in egagrasp.plan, shared with the
+# robot's closed loop (egagrasp.pipeline.tracking); imported here under their old name
 
 
 def push_object(world: World, bodies: list[int], near: np.ndarray, rng: np.random.Generator,
@@ -139,14 +143,12 @@ def follow(world: World, gripper: Any, camera: Any, planner: Any, materials: dic
         out.ms_redetect.append(1000 * (t2 - t0))
         out.ms_plan.append(1000 * (t2 - t1))
         out.frames += 1
-        here = np.asarray(out.pose.p_base, dtype=np.float64)
         near = [g for g in plan.grasps if g.pose is not None]
-        if not near:
-            continue
-        dist = [float(np.linalg.norm(np.asarray(g.pose.p_base)[:2] - here[:2])) for g in near]
-        j = int(np.argmin(dist))
-        if dist[j] <= TRACK_RADIUS_M:
-            if dist[j] > 1e-4:
+        # the tracking rule the robot's closed loop shares (egagrasp.plan.nearest_grasp)
+        j, dist = nearest_grasp([g.pose.p_base for g in near], out.pose.p_base,
+                                TRACK_RADIUS_M)
+        if j is not None:
+            if dist > 1e-4:
                 out.switches += 1
             out.pose = near[j].pose
     gripper.park()

@@ -207,13 +207,25 @@ class Gripper:
         """Drive the constraint along a straight line to ``T_goal`` (orientation kept)."""
         start = self.pose()[:3, 3]
         goal = T_goal[:3, 3]
-        orn = matrix_to_quat(T_goal[:3, :3])
         dist = float(np.linalg.norm(goal - start))
-        n = max(int(np.ceil(dist / speed / self.world.time_step)), 1)
+        self._drive_line(start, T_goal, max(int(np.ceil(dist / speed / self.world.time_step)),
+                                            1))
+        self.world.step(12)
+
+    def _drive_line(self, start: np.ndarray, T_goal: np.ndarray, n: int) -> None:
+        """``n`` physics steps driving the constraint from ``start`` to ``T_goal``'s
+        position in a straight line (its orientation at once)."""
+        goal = T_goal[:3, 3]
+        orn = matrix_to_quat(T_goal[:3, :3])
         for i in range(1, n + 1):
             self._drive(start + (goal - start) * (i / n), orn)
             self.world.step(1)
-        self.world.step(12)
+
+    def servo(self, T_goal: np.ndarray, dt: float) -> None:
+        """One streamed setpoint: drive towards ``T_goal`` in a straight line for ``dt``
+        seconds of physics (no settling after it: the next setpoint follows)."""
+        self._drive_line(self.pose()[:3, 3], T_goal,
+                         max(int(round(dt / self.world.time_step)), 1))
 
     def _close(self) -> None:
         p, prm = self.world.p, self.params
