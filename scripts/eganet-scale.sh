@@ -30,6 +30,9 @@
 #                              (seed 4242, 50 trials, the dataset's materials and kinds) —
 #                              what chooses — and scripts/measure_real.py on the shared real
 #                              samples (reported, never used to choose); WORK/runs/RUN.eval.jsonl
+#   link-a                     WORK/data/train-a: links to the a folders (iso-a, clutter-a,
+#                              nonclutter-a, 4,726 images), the pool of the curve's 741- and
+#                              2,500-image points: TRAIN_ROOT=WORK/data/train-a TAG=a
 #   status                     scenes done / labelled images / grasps per folder
 # Train on all of them with --root WORK/data/train (a folder of folders is one dataset).
 # Proportions (by image): about 65 % isolated (Jacquard's and Cornell's look: one object),
@@ -126,9 +129,14 @@ for step in "${STEPS[@]}"; do
       bash "$PWD/scripts/eganet-scale.sh" "$WORK" gen-val gen-iso-a gen-clutter-a gen-nonclutter-a gen-iso-b gen-clutter-b \
         gen-nonclutter-b
       ;;
+    link-a)
+      mkdir -p "$WORK/data/train-a"
+      for f in iso-a clutter-a nonclutter-a; do ln -sfn "../train/$f" "$WORK/data/train-a/$f"; done
+      ;;
     status)
       for d in "$WORK"/data/*/*/; do
         [ -f "$d/generate.json" ] || continue
+        [ -L "${d%/}" ] && continue  # train-a's links: counted where they point
         n=$(find "$d" -name '*_scene.json' | wc -l)
         l=$(find "$d" -name '*_grasps.txt' | wc -l)  # every view of a scene
         echo "$(basename "$(dirname "$d")")/$(basename "$d"): $n scenes, $l labelled images," \
