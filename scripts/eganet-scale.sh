@@ -46,7 +46,9 @@
 # Environment: WORKERS (default 2), NICE (default 10: the machine stays usable), MATERIALS,
 # VIEWS (default 5); for train steps TRAIN_ROOT (default WORK/data/train), BUDGET (training
 # samples: epochs = BUDGET / IMAGES, the same optimiser steps at every point of the curve),
-# EPOCHS, TAG (appended to the run folder's name).
+# EPOCHS, TAG (appended to the run folder's name), CROP_ANYWHERE (the share of training crops
+# cut anywhere in the view instead of around a label: train --crop-anywhere; default the
+# config's, 0 — give the run its own TAG, e.g. TAG=a-any).
 set -euo pipefail
 cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
@@ -68,6 +70,7 @@ gen() {  # folder scenes layout objects seed [views]
 train() {  # config name, [training images]; the epochs: EPOCHS, or BUDGET samples / images
   local name=$1 images=${2:-} run="$WORK/runs/$1${2:+-$2}${TAG:+-$TAG}" extra=()
   if [ -n "$images" ]; then extra=(--set "train_images=$images"); fi
+  if [ -n "${CROP_ANYWHERE:-}" ]; then extra+=(--crop-anywhere "$CROP_ANYWHERE"); fi
   if [ -n "${EPOCHS:-}" ]; then extra+=(--epochs "$EPOCHS")
   elif [ -n "${BUDGET:-}" ] && [ -n "$images" ]; then
     extra+=(--epochs $(( (BUDGET + images / 2) / images )))
