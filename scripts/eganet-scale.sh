@@ -48,7 +48,9 @@
 # samples: epochs = BUDGET / IMAGES, the same optimiser steps at every point of the curve),
 # EPOCHS, TAG (appended to the run folder's name), CROP_ANYWHERE (the share of training crops
 # cut anywhere in the view instead of around a label: train --crop-anywhere; default the
-# config's, 0 — give the run its own TAG, e.g. TAG=a-any).
+# config's, 0 — give the run its own TAG, e.g. TAG=a-any), AMP (train --amp: bf16 = bfloat16
+# autocast, 2.5× faster EGA-Net-S steps on a CPU with AVX512-BF16, docs/benchmarks.md) and
+# CHANNELS_LAST (true/false: the channels-last memory format, train --set channels_last=…).
 set -euo pipefail
 cd "$(dirname "$0")/.."  # the repository: configs/ are read from here
 WORK=$(realpath -m "${1:-runs/scale}"); shift || true
@@ -71,6 +73,8 @@ train() {  # config name, [training images]; the epochs: EPOCHS, or BUDGET sampl
   local name=$1 images=${2:-} run="$WORK/runs/$1${2:+-$2}${TAG:+-$TAG}" extra=()
   if [ -n "$images" ]; then extra=(--set "train_images=$images"); fi
   if [ -n "${CROP_ANYWHERE:-}" ]; then extra+=(--crop-anywhere "$CROP_ANYWHERE"); fi
+  if [ -n "${AMP:-}" ]; then extra+=(--amp "$AMP"); fi
+  if [ -n "${CHANNELS_LAST:-}" ]; then extra+=(--set "channels_last=$CHANNELS_LAST"); fi
   if [ -n "${EPOCHS:-}" ]; then extra+=(--epochs "$EPOCHS")
   elif [ -n "${BUDGET:-}" ] && [ -n "$images" ]; then
     extra+=(--epochs $(( (BUDGET + images / 2) / images )))

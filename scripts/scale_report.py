@@ -37,7 +37,7 @@ def load(runs: Path) -> list[dict]:
     for f in sorted(runs.glob("*.eval.jsonl")):
         name = f.name[: -len(".eval.jsonl")]
         row: dict = {"run": name}
-        m = re.fullmatch(r"(.+?)-(\d+)(?:-(\w+))?", name)
+        m = re.fullmatch(r"(.+?)-(\d+)(?:-([\w-]+))?", name)
         if name.startswith("packaged-"):
             row.update(model=name[len("packaged-"):], images=None)
         elif m:
@@ -47,6 +47,12 @@ def load(runs: Path) -> list[dict]:
         for line in f.read_text().splitlines():
             d = json.loads(line)
             row[d["what"]] = _rate(d["result"])
+        cfg = runs / name / "results.json"  # how it trained (precision, crops)
+        if cfg.is_file():
+            c = json.loads(cfg.read_text()).get("config", {})
+            row["amp"] = c.get("amp") if c.get("amp") not in (None, "auto") else "none"
+            row["crop_anywhere"] = float((c.get("augment_options") or {})
+                                         .get("crop_anywhere", 0.0))
         real = runs / f"{name}.real.json"
         if real.is_file():
             r = next(iter(json.loads(real.read_text()).values()))
@@ -91,6 +97,14 @@ def table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+def series(row: dict) -> str:
+    """The curve a row belongs to: its model, or ``model (variant)`` for a run whose tag says
+    more than the data pool ``a`` (``a-any``: anywhere crops, ``a-bf16``: bfloat16)."""
+    tag = row.get("tag") or ""
+    variant = tag[2:] if tag.startswith("a-") else ("" if tag in ("", "a") else tag)
+    return f"{row['model']} ({variant})" if variant else row["model"]
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -98,14 +112,15 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    models = sorted({r["model"] for r in rows if r["images"] and "score" in r})
-    for model in models:
-        pts = sorted((r["images"], r) for r in rows if r["model"] == model and r["images"]
+    curves = sorted({series(r) for r in rows if r["images"] and "score" in r})
+    for name in curves:
+        pts = sorted((r["images"], r) for r in rows if series(r) == name and r["images"]
                      and "score" in r)
         xs = [p[0] for p in pts]
-        axes[0].plot(xs, [100 * p[1]["score"] for p in pts], "o-", label=model)
-        axes[1].plot(xs, [100 * p[1]["val-iso"][0] / p[1]["val-iso"][1] for p in pts], "o-",
-                     label=model)
+        style = "o-" if name == pts[0][1]["model"] else "s--"  # a variant: its own marker
+        axes[0].plot(xs, [100 * p[1]["score"] for p in pts], style, label=name)
+        axes[1].plot(xs, [100 * p[1]["val-iso"][0] / p[1]["val-iso"][1] for p in pts], style,
+                     label=name)
     for r in rows:
         if r["images"] is None and "score" in r:
             axes[0].axhline(100 * r["score"], ls=":", lw=1, color="grey")

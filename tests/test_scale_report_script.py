@@ -49,3 +49,30 @@ def test_rows_scores_and_previous_runs(tmp_path):
     assert rows["ggcnn2-6000"]["score"] == 0.7
     assert "| ggcnn2-6000 | 6000 | 70/100 | 20/50 | 45/50 | 35/50 | **70.0 %** |" in res.stdout
     assert "| ggcnn2-741 | 741 | 50/100 | 25/50 | 40/50 | 30/50 | **60.0 %** |" in res.stdout
+
+
+def test_variant_tags_and_how_a_run_trained(tmp_path):
+    """A tag with a hyphen (``a-any``, ``a-bf16``) keeps the run's model and image count, and
+    becomes its own curve; the run folder's results.json says its precision and crops."""
+    sys.path.insert(0, str(SCRIPT.parent))
+    try:
+        import scale_report
+    finally:
+        sys.path.remove(str(SCRIPT.parent))
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    _eval(runs, "eganet-s-rgbd-2500-a-any", 60, 20, 30, 20)
+    _eval(runs, "eganet-s-rgbd-2500-a", 50, 20, 30, 20)
+    (runs / "eganet-s-rgbd-2500-a-any").mkdir()
+    (runs / "eganet-s-rgbd-2500-a-any" / "results.json").write_text(json.dumps(
+        {"config": {"amp": "bf16", "augment_options": {"crop_anywhere": 0.5}}}))
+    rows = {r["run"]: r for r in scale_report.load(runs)}
+    anyw = rows["eganet-s-rgbd-2500-a-any"]
+    assert (anyw["model"], anyw["images"], anyw["tag"]) == ("eganet-s-rgbd", 2500, "a-any")
+    assert (anyw["amp"], anyw["crop_anywhere"]) == ("bf16", 0.5)
+    assert "amp" not in rows["eganet-s-rgbd-2500-a"]  # no run folder: nothing claimed
+    assert scale_report.series(anyw) == "eganet-s-rgbd (any)"
+    assert scale_report.series(rows["eganet-s-rgbd-2500-a"]) == "eganet-s-rgbd"
+    assert scale_report.series({"model": "ggcnn2", "tag": None}) == "ggcnn2"
+    scale_report.plot(list(rows.values()), tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 1000
