@@ -240,12 +240,20 @@ def test_cli_trains_and_resumes(cornell_root, tmp_path, cache_dir, capsys):
 def test_bench_train_reports_throughput_and_data_wait(cornell_root, cache_dir):
     from egagrasp.bench.train import bench_train
 
+    from egagrasp.engine.optim import cpu_bf16_native
+
     rows, md = bench_train(["ggcnn2"], cornell_root, steps=2, batch_size=2, input_size=64,
                            device="cpu", workers=0, cache_dir=cache_dir)
-    (row,) = rows
-    assert row["model"] == "ggcnn2" and row["images_per_s"] > 0
-    assert 0 <= row["data_wait"] <= 1 and row["data_wait"] > 0  # workers=0: loading blocks
-    assert "| ggcnn2 | cpu | fp32 |" in md
+    # the CPU variants: float32, float32 channels-last, bf16 channels-last where native
+    want = ["fp32", "fp32 channels-last"] + (["bf16 channels-last"] if cpu_bf16_native() else [])
+    assert [r["precision"] for r in rows] == want
+    for row in rows:
+        assert row["model"] == "ggcnn2" and row["images_per_s"] > 0
+        assert 0 <= row["data_wait"] <= 1 and row["data_wait"] > 0  # workers=0: loading blocks
+        assert row["channels_last"] == ("channels-last" in row["precision"])
+        assert row["amp"] == row["precision"].split()[0]
+        assert row["vs_fp32"] == row["images_per_s"] / rows[0]["images_per_s"]
+        assert f"| ggcnn2 | cpu | {row['precision']} |" in md
 
 
 def test_a_run_being_trained_cannot_be_resumed_at_the_same_time(tmp_path):

@@ -26,17 +26,31 @@ def _devices(device: str) -> list[str]:
     return [device]
 
 
+#: the CPU settings timed (``precision`` column): the float32 default, float32 in the
+#: channels-last memory format, and bf16 autocast + channels-last where the CPU has native
+#: bfloat16 (:func:`egagrasp.engine.optim.cpu_bf16_native`); as ``train --amp
+#: none|bf16 --set channels_last=false|true``
+CPU_VARIANTS = (("fp32", False), ("fp32 channels-last", True), ("bf16 channels-last", True))
+
+
 def bench_one(model_name: str, dataset, *, steps: int, batch_size: int, device: str,
-              workers: int, warmup: int = 2, model_options: dict | None = None) -> dict[str, Any]:
-    """Train ``model_name`` for ``warmup + steps`` steps; figures of the last ``steps``."""
+              workers: int, warmup: int = 2, model_options: dict | None = None,
+              amp: str | None = None, channels_last: bool | None = None) -> dict[str, Any]:
+    """Train ``model_name`` for ``warmup + steps`` steps; figures of the last ``steps``.
+    ``amp`` (``bf16`` or None = float32) and ``channels_last``: default as training's (bf16
+    and channels-last on CUDA, float32 contiguous on CPU)."""
     from egagrasp import models
 
     dev = torch.device(device)
     cuda = dev.type == "cuda"
+    torch.manual_seed(0)
     net = models.build(model_name, in_channels=dataset.prep.in_channels, **(model_options or {}))
-    fmt = torch.channels_last if cuda else torch.contiguous_format
+    fmt = torch.channels_last if (cuda if channels_last is None else channels_last) \
+        else torch.contiguous_format
     net.to(dev, memory_format=fmt).train()
-    amp = torch.bfloat16 if cuda and torch.cuda.is_bf16_supported() else None
+    if amp is None and cuda:
+        amp = "bf16" if torch.cuda.is_bf16_supported() else None
+    amp = {"bf16": torch.bfloat16, None: None, "none": None}[amp]
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
     total_steps = warmup + steps
     sampler = RandomSampler(dataset, replacement=True, num_samples=total_steps * batch_size,
@@ -71,6 +85,7 @@ def bench_one(model_name: str, dataset, *, steps: int, batch_size: int, device: 
         "model": model_name, "device": str(dev) if not cuda else torch.cuda.get_device_name(dev),
         "batch_size": batch_size, "input_size": dataset.prep.input_size, "steps": steps,
         "workers": workers, "amp": "bf16" if amp is not None else "fp32",
+        "channels_last": fmt is torch.channels_last,
         "parameters": sum(p.numel() for p in net.parameters()),
         "images_per_s": steps * batch_size / total, "ms_per_step": 1000 * total / steps,
         "data_wait": wait / total,
@@ -95,11 +110,26 @@ def bench_train(model_names: list[str], dataset_root: str | Path, steps: int = 1
     ds = open_dataset("cornell", dataset_root, prep=prep, augment=True, cache_dir=cache_dir)
     ds.warm_cache()
     n_workers = default_workers() if workers is None else workers
+    from egagrasp.engine.optim import cpu_bf16_native
+
+    bf16 = cpu_bf16_native()
     rows = []
     for dev in _devices(device):
         for name in model_names:
-            rows.append(bench_one(name, ds, steps=steps, batch_size=batch_size, device=dev,
-                                  workers=n_workers))
+            if dev != "cpu":
+                rows.append(bench_one(name, ds, steps=steps, batch_size=batch_size, device=dev,
+                                      workers=n_workers))
+                continue
+            base = None
+            for label, cl in CPU_VARIANTS:
+                if label.startswith("bf16") and not bf16:
+                    continue  # emulated bfloat16: no speed-up to measure
+                row = bench_one(name, ds, steps=steps, batch_size=batch_size, device=dev,
+                                workers=n_workers, amp=label.split()[0].replace("fp32", "none"),
+                                channels_last=cl)
+                base = base or row  # the first variant is plain float32
+                row.update(precision=label, vs_fp32=row["images_per_s"] / base["images_per_s"])
+                rows.append(row)
     lines = [
         "## Training throughput (`egagrasp bench train`)",
         "",
@@ -108,14 +138,18 @@ def bench_train(model_names: list[str], dataset_root: str | Path, steps: int = 1
         f"Augmented Cornell items ({len(ds)} images at {dataset_root}, drawn with replacement), "
         f"sample cache warm, {input_size}² input, batch {batch_size}, Adam, {steps} timed steps "
         f"after 2 warm-up steps, {n_workers} data-loader worker(s); CUDA runs use bf16 autocast "
-        "and channels_last as training does. *data wait* = time blocked waiting for the next "
-        "batch / total.",
+        "and channels_last as training does; on the CPU each model is timed in float32 (the "
+        "CPU default), float32 channels-last and, where the CPU has native bfloat16 "
+        f"({'yes' if bf16 else 'not'} here), bf16 autocast + channels-last (`train --amp bf16 "
+        "--set channels_last=true`). *data wait* = time blocked waiting for the next "
+        "batch / total; *vs fp32* = images/s against the same model's float32 row.",
         "",
-        "| model | device | precision | parameters | images/s | ms/step | data wait |",
-        "|---|---|---|---:|---:|---:|---:|",
+        "| model | device | precision | parameters | images/s | ms/step | data wait | vs fp32 |",
+        "|---|---|---|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['device']} | {r['amp']} | {r['parameters']:,} | "
-                     f"{r['images_per_s']:.1f} | {r['ms_per_step']:.0f} | "
-                     f"{100 * r['data_wait']:.0f}% |")
+        ratio = f"{r['vs_fp32']:.2f}×" if "vs_fp32" in r else "–"
+        lines.append(f"| {r['model']} | {r['device']} | {r.get('precision', r['amp'])} | "
+                     f"{r['parameters']:,} | {r['images_per_s']:.1f} | {r['ms_per_step']:.0f} | "
+                     f"{100 * r['data_wait']:.0f}% | {ratio} |")
     return rows, "\n".join(lines)

@@ -39,6 +39,14 @@ def restore_scheduler(sched: Any | None, state: dict[str, Any] | None, cfg: Trai
         sched.T_max = cfg.epochs
 
 
+def cpu_bf16_native() -> bool:
+    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX): where bf16 autocast
+    is a speed-up (2.5× an EGA-Net-S training step on an AMD EPYC with AVX512-BF16,
+    docs/benchmarks.md) and not an emulation."""
+    checks = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(bool(getattr(torch.cpu, c, lambda: False)()) for c in checks)
+
+
 def resolve_amp(amp: str, cuda: bool) -> tuple[str, torch.dtype | None]:
     """(``none`` | ``bf16`` | ``fp16``, the autocast dtype or None) for the option ``amp``:
     ``auto`` = bf16 on a CUDA device that supports it, else none; fp16 needs CUDA."""
