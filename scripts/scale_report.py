@@ -99,7 +99,8 @@ def table(rows: list[dict]) -> str:
 
 def series(row: dict) -> str:
     """The curve a row belongs to: its model, or ``model (variant)`` for a run whose tag says
-    more than the data pool ``a`` (``a-any``: anywhere crops, ``a-bf16``: bfloat16)."""
+    more than the data pool ``a`` (``a-any``: anywhere crops, ``a-bf16``: bfloat16,
+    ``a-long``: 10 epochs instead of the curve's equal budget)."""
     tag = row.get("tag") or ""
     variant = tag[2:] if tag.startswith("a-") else ("" if tag in ("", "a") else tag)
     return f"{row['model']} ({variant})" if variant else row["model"]
@@ -111,11 +112,11 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     curves = sorted({series(r) for r in rows if r["images"] and "score" in r})
     for name in curves:
-        pts = sorted((r["images"], r) for r in rows if series(r) == name and r["images"]
-                     and "score" in r)
+        pts = sorted(((r["images"], r) for r in rows if series(r) == name and r["images"]
+                      and "score" in r), key=lambda p: p[0])
         xs = [p[0] for p in pts]
         style = "o-" if name == pts[0][1]["model"] else "s--"  # a variant: its own marker
         axes[0].plot(xs, [100 * p[1]["score"] for p in pts], style, label=name)
@@ -128,11 +129,12 @@ def plot(rows: list[dict], path: Path) -> None:
     for ax, title in zip(axes, ("choice score: mean of 4 simulated rates (%)",
                                 "val isolated, rectangle metric (%)"), strict=True):
         ax.set_xscale("log")
-        ax.set_xlabel("training images (equal optimiser steps)")
+        ax.set_xlabel("training images (12,000 samples each; 'long': 10 epochs)")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()  # beside the plots: none hidden
+    fig.legend(handles, labels, loc="center right", fontsize=8)
+    fig.tight_layout(rect=(0, 0, 0.83, 1))
     fig.savefig(path, dpi=110)
 
 
