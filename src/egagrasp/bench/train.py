@@ -30,16 +30,18 @@ def _devices(device: str) -> list[str]:
 #: channels-last memory format, and bf16 autocast + channels-last where the CPU has native
 #: bfloat16 (:func:`egagrasp.engine.optim.cpu_bf16_native`); as ``train --amp
 #: none|bf16 --set channels_last=false|true``
-CPU_VARIANTS = (("fp32", False), ("fp32 channels-last", True), ("bf16 channels-last", True))
+CPU_VARIANTS = (("fp32", "none", False), ("fp32 channels-last", "none", True),
+                ("bf16 channels-last", "bf16", True))
 
 
 def bench_one(model_name: str, dataset, *, steps: int, batch_size: int, device: str,
               workers: int, warmup: int = 2, model_options: dict | None = None,
-              amp: str | None = None, channels_last: bool | None = None) -> dict[str, Any]:
+              amp: str = "auto", channels_last: bool | None = None) -> dict[str, Any]:
     """Train ``model_name`` for ``warmup + steps`` steps; figures of the last ``steps``.
-    ``amp`` (``bf16`` or None = float32) and ``channels_last``: default as training's (bf16
-    and channels-last on CUDA, float32 contiguous on CPU)."""
+    ``amp`` (train's option: auto | none | bf16) and ``channels_last``: default as training's
+    (bf16 and channels-last on CUDA, float32 contiguous on CPU)."""
     from egagrasp import models
+    from egagrasp.engine.optim import resolve_amp
 
     dev = torch.device(device)
     cuda = dev.type == "cuda"
@@ -48,9 +50,7 @@ def bench_one(model_name: str, dataset, *, steps: int, batch_size: int, device: 
     fmt = torch.channels_last if (cuda if channels_last is None else channels_last) \
         else torch.contiguous_format
     net.to(dev, memory_format=fmt).train()
-    if amp is None and cuda:
-        amp = "bf16" if torch.cuda.is_bf16_supported() else None
-    amp = {"bf16": torch.bfloat16, None: None, "none": None}[amp]
+    amp = resolve_amp(amp, cuda)[1]
     opt = torch.optim.Adam(net.parameters(), lr=1e-4)
     total_steps = warmup + steps
     sampler = RandomSampler(dataset, replacement=True, num_samples=total_steps * batch_size,
@@ -121,12 +121,11 @@ def bench_train(model_names: list[str], dataset_root: str | Path, steps: int = 1
                                       workers=n_workers))
                 continue
             base = None
-            for label, cl in CPU_VARIANTS:
-                if label.startswith("bf16") and not bf16:
+            for label, amp, cl in CPU_VARIANTS:
+                if amp == "bf16" and not bf16:
                     continue  # emulated bfloat16: no speed-up to measure
                 row = bench_one(name, ds, steps=steps, batch_size=batch_size, device=dev,
-                                workers=n_workers, amp=label.split()[0].replace("fp32", "none"),
-                                channels_last=cl)
+                                workers=n_workers, amp=amp, channels_last=cl)
                 base = base or row  # the first variant is plain float32
                 row.update(precision=label, vs_fp32=row["images_per_s"] / base["images_per_s"])
                 rows.append(row)
